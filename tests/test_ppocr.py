@@ -74,15 +74,18 @@ def test_model_is_the_one_the_issue_names():
 
 
 def test_ppocr_rewrites_for_640x480_and_runs_with_a_dynamic_batch(camera640):
-    """Every Conv with a kernel > 1 becomes a DeformConv; the batch stays dynamic (a batch
-    of two gives each image's own result), the size is fixed at 480x640, and the rewrite
-    changes the probability map."""
+    """Every Conv with a kernel > 1 becomes a DeformConv, and (the default --ops) the 2
+    ConvTranspose and 6 nearest Resize their rectified forms (a Resize is one DeformConv);
+    the batch stays dynamic (a batch of two gives each image's own result), the size is
+    fixed at 480x640, and the rewrite changes the probability map."""
     report = Report()
     model = rewrite(str(MODEL), camera640, report=report)
     onnx.checker.check_model(model)
     assert len(report.converted) == 20
     assert all(r.kernel == (1, 1) for r in report.layers if not r.converted)
-    assert sum(n.op_type == "DeformConv" for n in model.graph.node) == 20
+    assert sorted(r.op for r in report.ops if r.converted) == ["ConvTranspose"] * 2 + \
+        ["Resize"] * 6
+    assert sum(n.op_type == "DeformConv" for n in model.graph.node) == 20 + 6
     assert next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx")) >= 19
     dims = model.graph.input[0].type.tensor_type.shape.dim
     assert dims[0].HasField("dim_param") and [dims[2].dim_value, dims[3].dim_value] == \
