@@ -299,3 +299,4 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
                 node.target = new_name
     gm.recompile()
     return gm
+
