@@ -15,16 +15,17 @@ offsets are zero:
   ceil_mode overhang is not counted), exactly as onnxruntime does for the originals.
   POOL_SAMPLING "round" (the default: measured closer to the perspective network than
   bilinear, whose interpolation lowers the maxima) reads the pixel nearest to each tap.
-- ConvTranspose, in one of four forms (TRANSPOSE_FORM). "push" (the default): the adjoint
-  of the rectified Conv it is the transpose of: each input pixel paints W[t] at that
-  Conv's rectified taps, splatted bilinearly (the painted pattern turns with the image;
-  the splat also smooths it). "splat": push divided by the density of painted weight per
-  output relative to the original's (measured: the same numbers as push to 1e-3).
-  "pull": output o receives, from every tap t that reaches it, W[t] times the input at the
-  regular place (o + pad - t * dilation) / stride moved by the rectified displacement of
-  a virtual stride-1 conv centred on o (the zero-insertion view, sampling the real input
-  instead of the zero-inserted map; crisp, but the phase pattern stays on the image grid).
-  "nearest" (kernel == stride only): each output takes the painted tap nearest to it.
+- ConvTranspose, in one of four forms (TRANSPOSE_FORM). "pull" (the default): output o
+  receives, from every tap t that reaches it, W[t] times the input at the regular place
+  (o + pad - t * dilation) / stride moved by the rectified displacement of a virtual
+  stride-1 conv centred on o (the zero-insertion view, sampling the real input instead of
+  the zero-inserted map; crisp, but the phase pattern stays on the image grid). "push": the
+  adjoint of the rectified Conv it is the transpose of: each input pixel paints W[t] at that
+  Conv's rectified taps, splatted bilinearly (the painted pattern turns with the image; the
+  splat also smooths it: best text-mask IoU on PP-OCRv4, worse correlation and error).
+  "splat": push divided by the density of painted weight per output relative to the
+  original's (measured: the same numbers as push to 1e-3). "nearest" (kernel == stride
+  only): each output takes the painted tap nearest to it.
 - Resize, nearest, integer factors: output pixel o reads the coarse pixel n(o). Seen from o's
   own tangent frame that pixel lies at the regular displacement n(o) - anchor(o); the
   rectified form reads the coarse map bilinearly at the anchor plus that displacement
@@ -73,7 +74,7 @@ from .trace import (
 )
 
 OP_KINDS = ("conv", "pool", "convtranspose", "resize")
-DEFAULT_OPS = ("conv", "convtranspose", "resize")  # measured: tools/fidelity_ops.py
+DEFAULT_OPS = ("conv", "convtranspose", "resize")  # measured: docs/spatial_ops.md
 FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 
 
@@ -161,7 +162,7 @@ class WindowSampling:
 
 
 POOL_SAMPLINGS = ("bilinear", "round")
-POOL_SAMPLING = "round"  # the default (measured by tools/fidelity_ops.py)
+POOL_SAMPLING = "round"  # the default (measured: docs/spatial_ops.md)
 
 
 def pool_sampling(kind: str, offsets: np.ndarray | None, kernel, stride, dilation, pads,
@@ -200,7 +201,7 @@ def pool_sampling(kind: str, offsets: np.ndarray | None, kernel, stride, dilatio
 
 
 UPSAMPLE_ANCHORS = ("grid", "block")
-UPSAMPLE_ANCHOR = "grid"  # the default (measured by tools/fidelity_ops.py)
+UPSAMPLE_ANCHOR = "grid"  # the default (measured: docs/spatial_ops.md)
 
 
 def upsample_kernel(factor: int, a: float, b: float, source: np.ndarray,
@@ -357,7 +358,7 @@ class TransposeSampling:
 
 
 TRANSPOSE_FORMS = ("push", "splat", "pull", "nearest")
-TRANSPOSE_FORM = "push"  # the default (measured by tools/fidelity_ops.py)
+TRANSPOSE_FORM = "pull"  # the default (measured: docs/spatial_ops.md)
 
 
 def transpose_form(kernel, stride, dilation) -> str:

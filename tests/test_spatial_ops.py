@@ -353,18 +353,18 @@ def exported(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("kind", [*MODELS, "pool-bilinear", "resize-block", "convtranspose-pull",
+@pytest.mark.parametrize("kind", [*MODELS, "pool-bilinear", "resize-block", "convtranspose-push",
                                   "convtranspose-splat", "convtranspose-nearest"])
 def test_rewrite_matches_torch_reference(kind, exported, small_camera, monkeypatch):
     """Conv + each operator kind on the real WoodScape camera at 64x48: onnxruntime equals
     rectify_module with the same ops within 1e-4 of the output's scale; every node of that
     kind was converted and is listed in the report; and the new forms change the output by
     far more than the tolerance compared with the conv-only rewrite. The defaults (pool taps
-    at the nearest pixel, upsample anchored on the output grid, ConvTranspose as the
-    adjoint 'push') and the alternatives: 'pool-bilinear'; 'resize-block' (anchored on the
-    replicated blocks); 'convtranspose-pull' / '-splat' / '-nearest' (per-tap reads / push
-    normalised by its density / the nearest painted tap, only where kernel == stride:
-    DeconvNet's d1, its other layers fall back to pull)."""
+    at the nearest pixel, upsample anchored on the output grid, ConvTranspose by per-tap
+    reads 'pull') and the alternatives: 'pool-bilinear'; 'resize-block' (anchored on the
+    replicated blocks); 'convtranspose-push' / '-splat' / '-nearest' (the adjoint of the
+    rectified Conv / push normalised by its density / the nearest painted tap, only where
+    kernel == stride: DeconvNet's d1, its other layers fall back to pull)."""
     if kind == "pool-bilinear":
         monkeypatch.setattr("rectonnx.spatial_ops.POOL_SAMPLING", "bilinear")
         kind = "pool"

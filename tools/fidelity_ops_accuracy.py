@@ -23,14 +23,28 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import rectonnx.spatial_ops as spatial_ops  # noqa: E402
 from rectonnx import load_camera  # noqa: E402
 from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import methods as M  # noqa: E402
 from tools.accuracy import run as A  # noqa: E402
 
 NAME = {"conv": "rectconv_up"}
+
+
+def feature_placement(path, tensor: str, height: int, width: int):
+    """tools/accuracy/models.feature_placement on the current prepare API (main's copy still
+    calls the proto-based fix_input, which the graph pass replaced)."""
+    from rectonnx.prepare import prepare
+    from rectonnx.trace import trace
+
+    p = prepare(str(path), height, width)
+    m = trace(p.model.graph, p.shapes, p.image)[tensor]
+    return m.y.scale, m.y.shift, m.x.scale, m.x.shift
 VARIANTS = {"fcn": ("conv", "conv,pool"),
-            "ppocr": ("conv", "conv,convtranspose", "conv,resize", "conv,convtranspose,resize")}
+            "ppocr": ("conv", "conv,convtranspose@push", "conv,convtranspose@pull",
+                      "conv,resize", "conv,convtranspose,resize@push",
+                      "conv,convtranspose,resize@pull")}
 
 
 def main() -> None:
@@ -38,7 +52,8 @@ def main() -> None:
     ap.add_argument("--model", choices=["fcn", "ppocr"], default="fcn")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--camera", default="woodscape", choices=list(A.CAMERAS))
-    ap.add_argument("--variants", default=None, help="';'-separated --ops settings")
+    ap.add_argument("--variants", default=None,
+                    help="';'-separated --ops settings, each optionally '@form' (ConvTranspose)")
     args = ap.parse_args()
     variants = tuple(args.variants.split(";")) if args.variants else VARIANTS[args.model]
     title, file, index = A.CAMERAS[args.camera]
@@ -52,11 +67,19 @@ def main() -> None:
         # the benchmark's progress line names rectconv_up (here: conv only) and oracle
         out = [M.Direct("distorted", net, prep), M.Views("oracle", net, prep,
                                                          geo.tilings["oracle"])]
-        out += [M.rectconv(NAME.get(v, v), path, geo.cam, size, prep, taps, orientation="up",
-                           ops=v) for v in variants]
+        for v in variants:
+            ops, _, form = v.partition("@")  # 'kinds@pull': a ConvTranspose form
+            saved = spatial_ops.TRANSPOSE_FORM
+            spatial_ops.TRANSPOSE_FORM = form or saved
+            try:
+                out.append(M.rectconv(NAME.get(v, v), path, geo.cam, size, prep, taps,
+                                      orientation="up", ops=ops))
+            finally:
+                spatial_ops.TRANSPOSE_FORM = saved
         return out, net
 
     X.build_methods = methods
+    X.models.feature_placement = feature_placement
     res = X.run_fidelity(geo, list(range(args.seeds)), "fcn" if args.model == "fcn" else "text",
                          log=lambda s: print(s, flush=True))["results"]["fidelity"]
     print(f"\n{title} at {cam.width}x{cam.height}, {args.seeds} seeds; r (higher is better) "
