@@ -28,9 +28,9 @@ Per world, and the mean over worlds with the standard error of each variant's pa
 difference from conv only (so that a difference can be told from the world's noise).
 Variants "x@block": the nearest upsample's displacement anchored on the replicated blocks
 (spatial_ops.UPSAMPLE_ANCHOR = "block") instead of the output grid (the default "grid");
-"x@pull" / "x@splat" / "x@nearest": the ConvTranspose as per-tap reads / the adjoint
-normalised by its splat density / the nearest painted tap (spatial_ops.TRANSPOSE_FORM)
-instead of the default adjoint of the rectified Conv ("push"); "conv+pool@bilinear":
+"x@push" / "x@splat" / "x@nearest": the ConvTranspose as the adjoint of the rectified Conv
+/ normalised by its splat density / the nearest painted tap (spatial_ops.TRANSPOSE_FORM)
+instead of the default per-tap reads ("pull"); "conv+pool@bilinear":
 pooling taps read bilinearly (spatial_ops.POOL_SAMPLING) instead of at the nearest pixel.
 """
 
@@ -311,12 +311,12 @@ def session(model) -> ort.InferenceSession:
 
 class PPOCR:
     variants = {"original": None, "conv": "conv", "conv+convtranspose": "conv,convtranspose",
-                "conv+convtranspose@pull": "conv,convtranspose@pull",
+                "conv+convtranspose@push": "conv,convtranspose@push",
                 "conv+convtranspose@splat": "conv,convtranspose@splat",
                 "conv+convtranspose@nearest": "conv,convtranspose@nearest",
                 "conv+resize": "conv,resize", "conv+resize@block": "conv,resize@block",
                 "conv+convtranspose+resize": "conv,convtranspose,resize",
-                "conv+convtranspose@pull+resize": "conv,convtranspose,resize@pull",
+                "conv+convtranspose@push+resize": "conv,convtranspose,resize@push",
                 "conv+convtranspose@splat+resize": "conv,convtranspose,resize@splat",
                 "conv+convtranspose@nearest+resize": "conv,convtranspose,resize@nearest"}
     view_size = 192
