@@ -124,8 +124,10 @@ class RectConvTranspose2d(nn.Module):
         oy, ox = torch.meshgrid(torch.arange(hb), torch.arange(wb), indexing="ij")
         centres = torch.stack([oy, ox], -1).reshape(-1, 2).to(painted.dtype)
         arg = torch.cdist(centres, painted).argmin(dim=1)
+        regular = torch.from_numpy(reg).reshape(-1, 2).to(painted.dtype)
+        covered = torch.cdist(centres, regular).min(dim=1).values == 0  # the original paints
         z = self._products(x).flatten(2)  # (N, Cout, T * Hs * Ws)
-        return z[:, :, arg].reshape(x.shape[0], -1, hb, wb)
+        return (z[:, :, arg] * covered.to(x.dtype)).reshape(x.shape[0], -1, hb, wb)
 
     def _density(self, x: torch.Tensor) -> torch.Tensor:
         """The splat weight per output over the original's tap count: the push of ones

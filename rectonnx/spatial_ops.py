@@ -401,15 +401,24 @@ def transpose_reads(ts: TransposeSampling) -> tuple[np.ndarray, np.ndarray]:
     return r, valid
 
 
-def nearest_painted(ts: TransposeSampling) -> np.ndarray:
+def nearest_painted(ts: TransposeSampling) -> tuple[np.ndarray, np.ndarray]:
     """Nearest form (kernel == stride, dilation 1: the painted taps tile the output): for
     every output pixel the index t * Hs * Ws + i of the painted tap (push positions) nearest
-    to it, (Hb * Wb,). With zero offsets each output is exactly one painted tap."""
+    to it, (Hb * Wb,), and whether the original paints that output at all (the
+    output_padding rows and columns it leaves at zero stay so). With zero offsets each
+    painted output is exactly one tap."""
+    arg = _nearest_painted(ts, ts.offsets)
+    regular = ts if ts.offsets is None else TransposeSampling(
+        None, ts.kernel, ts.stride, ts.dilation, ts.pads, ts.in_size, ts.out_size, ts.form)
+    return arg, _nearest_painted(regular, None, distance=True) == 0
+
+
+def _nearest_painted(ts: TransposeSampling, offsets, distance: bool = False) -> np.ndarray:
     kh, kw = ts.kernel
     hs, ws_ = ts.in_size
     hb, wb = ts.out_size
     reg = regular_taps(ts.kernel, ts.stride, ts.dilation, (*ts.pads, 0, 0), ts.in_size)
-    pos = _with_offsets(reg, ts.offsets)  # (T, Hs, Ws, 2) output pixels
+    pos = _with_offsets(reg, offsets)  # (T, Hs, Ws, 2) output pixels
     reach = int(np.ceil(np.abs(pos - reg).max(initial=0))) + 1
     oy, ox = np.meshgrid(np.arange(hb), np.arange(wb), indexing="ij")
     best = np.full((hb, wb), np.inf)
@@ -428,7 +437,7 @@ def nearest_painted(ts: TransposeSampling) -> np.ndarray:
                 better = d < best
                 best = np.where(better, d, best)
                 arg = np.where(better, t * hs * ws_ + yc * ws_ + xc, arg)
-    return arg.reshape(-1)
+    return (best if distance else arg).reshape(-1)
 
 
 def transpose_gather(ts: TransposeSampling):
@@ -439,8 +448,8 @@ def transpose_gather(ts: TransposeSampling):
     hs, ws_ = ts.in_size
     base = np.arange(kh * kw)[:, None, None] * (hs * ws_)
     if ts.form == "nearest":
-        arg = nearest_painted(ts)
-        return arg[None], np.ones((1, arg.size), np.float32)
+        arg, painted = nearest_painted(ts)
+        return arg[None], painted.astype(np.float32)[None]
     if ts.form == "pull":
         r, valid = transpose_reads(ts)
         cidx, cw = _bilinear(r, ts.in_size, "zeros")  # (4, T, Hb, Wb)

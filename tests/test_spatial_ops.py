@@ -204,15 +204,15 @@ def test_conv_transpose_with_zero_offsets_is_the_original_operator(form):
         ts = TransposeSampling(None, kernel, stride, dil, pads[:2], (5, 7),
                                expected.shape[2:], form)
 
-        for form in ("gather", "gather_nchw"):
-            def build(b, v, n, ts=ts, w=w, group=group, form=form):
+        for layout in ("gather", "gather_nchw"):
+            def build(b, v, n, ts=ts, w=w, group=group, layout=layout):
                 return emit_transpose(b, v, w, n.inputs[2] if len(n.inputs) > 2 else None,
-                                      group, ts, form)[0]
+                                      group, ts, layout)[0]
 
             got = run_ort(_replaced(orig, build), {"x": x})[0]
             assert got.shape == expected.shape
             assert relative_error(got, expected) < 1e-6, (kernel, stride, pads, opad, dil,
-                                                          group, form)
+                                                          group, form, layout)
 
 
 def test_formulations_agree_with_torch_on_rectified_windows():

@@ -66,7 +66,8 @@ def main() -> None:
         for factors, ctm, nm in itertools.product(((2, 2), (3, 3), (4, 2), (1, 2)),
                                                   T.RESIZE_CTMS[:4], T.NEAREST_MODES):
             orig = T._resize_model(x.shape, factors, ctm, nearest_mode=nm)
-            plan = so.resize_plan(ir.from_proto(orig).graph.node(0), infer_shapes(orig))
+            plan = so.resize_plan(ir.from_proto(orig).graph.node(0),
+                                  infer_shapes(ir.from_proto(orig)))
             ws = so.upsample_sampling(None, *plan, x.shape[2:])
             got = run_ort(T._replaced(orig, lambda b, v, n, ws=ws, f=form: so.emit_window(
                 b, v, ws, f, 19, 2)[0]), {"x": x})[0]
