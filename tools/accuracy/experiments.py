@@ -304,16 +304,42 @@ def text_truth(world, cam) -> list[dict]:
     return out
 
 
-def text_scores(prob: np.ndarray, valid: np.ndarray, truth: list[dict]) -> dict:
-    """Detection counts: DB's components (prob > 0.3, mean prob >= 0.5, as rapidocr) matched
-    one-to-one to words; a component matches a word when it covers at least half of the
-    word's shrunk core and lies at least half inside the word's box. Components lying mostly
-    on ignored words (cut by the image border) are not counted. Plus pixel counts of
-    (prob > 0.3) against the words' boxes."""
+def _components(prob: np.ndarray, pred: np.ndarray, rapidocr: bool) -> list[np.ndarray]:
+    """DB's candidate regions. Raw: connected components of (prob > 0.3) whose mean prob is
+    >= 0.5. rapidocr (its shipped settings): the bitmap dilated by a 2x2 kernel, regions
+    whose minimum-area rectangle is at least 3 px on its short side and whose mean prob in
+    that rectangle (its 'fast' score) is >= 0.5."""
+    import cv2
     from scipy import ndimage
 
+    bitmap = cv2.dilate(pred.astype(np.uint8), np.ones((2, 2), np.uint8)) > 0 if rapidocr \
+        else pred
+    comp, k = ndimage.label(bitmap)
+    out = []
+    for i in range(1, k + 1):
+        m = comp == i
+        if not rapidocr:
+            if m.sum() >= 3 and prob[m].mean() >= DB_BOX_THRESH:
+                out.append(m)
+            continue
+        ys, xs = np.nonzero(m)
+        rect = cv2.minAreaRect(np.stack([xs, ys], -1).astype(np.float32))
+        if min(rect[1]) < 3:
+            continue
+        box = np.zeros(m.shape, np.uint8)
+        cv2.fillPoly(box, [np.round(cv2.boxPoints(rect)).astype(np.int32)], 1)
+        if prob[box > 0].mean() >= DB_BOX_THRESH:
+            out.append(m)
+    return out
+
+
+def text_scores(prob: np.ndarray, valid: np.ndarray, truth: list[dict],
+                rapidocr: bool = True) -> dict:
+    """Detection counts: DB's regions (`_components`) matched one-to-one to words; a region
+    matches a word when it covers at least half of the word's shrunk core and lies at least
+    half inside the word's box. Regions lying mostly on ignored words (cut by the image
+    border) are not counted. Plus pixel counts of (prob > 0.3) against the words' boxes."""
     pred = (prob > DB_THRESH) & valid
-    comp, k = ndimage.label(pred)
     ignore = np.zeros_like(pred)
     for t in truth:
         if not t["inside"]:
@@ -322,14 +348,8 @@ def text_scores(prob: np.ndarray, valid: np.ndarray, truth: list[dict]) -> dict:
     gt_box = np.zeros_like(pred)
     for t in words:
         gt_box |= t["full"]
-    comps = []
-    for i in range(1, k + 1):
-        m = comp == i
-        if m.sum() < 3 or prob[m].mean() < DB_BOX_THRESH:
-            continue
-        if (m & ignore).sum() > 0.5 * m.sum():
-            continue
-        comps.append(m)
+    comps = [m for m in _components(prob, pred, rapidocr)
+             if (m & ignore).sum() <= 0.5 * m.sum()]
     pairs = []
     for i, c in enumerate(comps):
         for j, t in enumerate(words):
@@ -351,8 +371,9 @@ def text_scores(prob: np.ndarray, valid: np.ndarray, truth: list[dict]) -> dict:
             "px_fn": int((~pred & gt_box & care).sum())}
 
 
-def f1(c: dict, px: bool = False) -> float:
-    tp, fp, fn = (c["px_tp"], c["px_fp"], c["px_fn"]) if px else (c["tp"], c["fp"], c["fn"])
+def f1(c: dict, px: bool = False, prefix: str = "") -> float:
+    tp, fp, fn = (c["px_tp"], c["px_fp"], c["px_fn"]) if px else (
+        c[prefix + "tp"], c[prefix + "fp"], c[prefix + "fn"])
     return 2 * tp / max(2 * tp + fp + fn, 1)
 
 
@@ -377,6 +398,8 @@ def run_text(geo: Geometry, seeds: list[int], log=print) -> dict:
         for name, p in preds.items():
             prob = np.where(p.covered, p.out["prob"][0], 0.0)
             c = text_scores(prob, geo.valid, truth)
+            raw = text_scores(prob, geo.valid, truth, rapidocr=False)
+            c.update({f"raw_{k}": v for k, v in raw.items() if k in ("tp", "fp", "fn")})
             counts[name] = {k: counts.get(name, {}).get(k, 0) + v for k, v in c.items()}
             if name != "reference":
                 seconds.setdefault(name, []).append(p.seconds)
@@ -394,4 +417,5 @@ def run_text(geo: Geometry, seeds: list[int], log=print) -> dict:
             f"{k} {f1(counts[k]):.2f}" for k in ("distorted", "rectconv_up", "reference")))
     return {"results": {"counts": counts, "f1": {k: f1(v) for k, v in counts.items()},
                         "pixel_f1": {k: f1(v, px=True) for k, v in counts.items()},
+                        "raw_f1": {k: f1(v, prefix="raw_") for k, v in counts.items()},
                         "fidelity": fid, "seconds": seconds}, "example": example}

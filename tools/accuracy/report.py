@@ -181,13 +181,16 @@ def _bias_table(gl: dict) -> str:
 
 
 def _text_table(tx: dict) -> str:
-    rows = ["| method | F1 | pixel F1 | TP | FP | FN | time |", "|" + "---|" * 7]
+    rows = ["| method | F1 | pixel F1 | TP | FP | FN | F1, raw components | time |",
+            "|" + "---|" * 8]
     for m in MAIN + ("rectconv_up_backbone", "rectconv_up_head", "reference"):
         c = tx.get("counts", {}).get(m)
         if not c:
             continue
+        raw = tx.get("raw_f1", {}).get(m)
         rows.append(f"| {NAMES[m]} | {tx['f1'][m]:.3f} | {tx['pixel_f1'][m]:.3f} | {c['tp']} | "
-                    f"{c['fp']} | {c['fn']} | {_time_ratio(tx.get('seconds', {}), m)} |")
+                    f"{c['fp']} | {c['fn']} | {'-' if raw is None else f'{raw:.3f}'} | "
+                    f"{_time_ratio(tx.get('seconds', {}), m)} |")
     return "\n".join(rows)
 
 
