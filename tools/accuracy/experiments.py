@@ -111,15 +111,19 @@ def build_methods(geo: Geometry, path: str, prep, taps=None, extra: bool = True,
 
 def fcn_taps(path, cam) -> tuple[str, list[M.Tap]]:
     """FCN-ResNet50 with its layer1 (stride 4) and layer2 (stride 8) outputs exposed; 32
-    seeded channels of each are compared, plus all 21 output logits."""
+    seeded channels of each are compared, plus all 21 output logits.
+
+    Feature (i, j) of layer1 sits at input pixel (4 i, 4 j) and of layer2 at (8 i, 8 j):
+    the 7x7 stride-2 stem (pad 3), the 3x3 stride-2 max-pool (pad 1) and layer2's 3x3
+    stride-2 conv (pad 1) each keep window centres on 2 x the output index."""
     m = onnx.load(str(path))
     t1 = models.last_output_in_scope(m, "m.backbone.layer1")
     t2 = models.last_output_in_scope(m, "m.backbone.layer2")
     tapped = models.with_outputs(path, [t1, t2], models.CACHE / "fcn_resnet50_taps.onnx")
     rng = np.random.default_rng(0)
-    taps = [M.Tap("layer1", t1, models.feature_placement(path, t1, cam.height, cam.width),
+    taps = [M.Tap("layer1", t1, (4.0, 0.0, 4.0, 0.0),
                   tuple(int(i) for i in np.sort(rng.choice(256, 32, replace=False)))),
-            M.Tap("layer2", t2, models.feature_placement(path, t2, cam.height, cam.width),
+            M.Tap("layer2", t2, (8.0, 0.0, 8.0, 0.0),
                   tuple(int(i) for i in np.sort(rng.choice(512, 32, replace=False)))),
             M.Tap("out", "logits")]
     return str(tapped), taps

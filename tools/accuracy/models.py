@@ -144,23 +144,6 @@ def with_outputs(path: Path, tensors: list[str], out: Path) -> Path:
     return out
 
 
-def feature_placement(path: Path, tensor: str, height: int, width: int):
-    """Where `tensor`'s pixels sit in a height x width input (rectonnx's own trace):
-    (scale_y, shift_y, scale_x, shift_x)."""
-    import onnx_ir as ir
-
-    from rectonnx.prepare import fix_input, image_input, infer_shapes, load_model
-    from rectonnx.trace import trace
-
-    proto = load_model(str(path))
-    fixed = fix_input(proto, height, width, batch=1)
-    shapes = infer_shapes(fixed)
-    g = ir.from_proto(fixed).graph
-    image = next(v for v in g.inputs if v.name == image_input(fixed).name)
-    m = trace(g, shapes, image)[tensor]
-    return m.y.scale, m.y.shift, m.x.scale, m.x.shift
-
-
 def upsample_to(feat: np.ndarray, place, height: int, width: int) -> np.ndarray:
     """Features (N, C, h, w) whose pixel (i, j) sits at image (sy i + ty, sx j + tx),
     bilinearly interpolated at every input pixel: (N, C, height, width)."""
