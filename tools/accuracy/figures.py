@@ -120,44 +120,53 @@ def text_figure(example: dict, path: Path, caption: str) -> Path:
 COLOURS = {"perspective": (0, 0, 0), "reference": (120, 120, 120), "interp_only": (148, 103, 189),
            "distorted": (214, 39, 40), "rectconv_up": (31, 119, 180),
            "rectconv_up_rounded": (44, 160, 44)}
-NAMES = {"perspective": "Conv on perspective views", "reference": "perspective, carried",
+NAMES = {"perspective": "Conv on perspective views (their pixels)",
+         "reference": "Conv on perspective views, carried to the fisheye pixels",
          "interp_only": "perspective views, taps bilinear (+-0.5 px)",
-         "distorted": "Conv (Distorted) on fisheye", "rectconv_up": "RectConv on fisheye",
+         "distorted": "Conv (Distorted) on the fisheye", "rectconv_up": "RectConv on the fisheye",
          "rectconv_up_rounded": "RectConv, offsets rounded"}
 
 
 def histogram_figure(bias: dict, bins: np.ndarray, path: Path, caption: str,
                      which: str = "top") -> Path:
-    """Line plots of normalised histograms (glyph pixels | background pixels)."""
+    """Line plots of normalised histograms (glyph pixels | background pixels), over the
+    range where there is data."""
     W, H, m = 460, 300, 46
-    sheet = Image.new("RGB", (2 * W + 20, H + 120), (255, 255, 255))
+    sheet = Image.new("RGB", (2 * W + 20, H + 150), (255, 255, 255))
     d = ImageDraw.Draw(sheet)
     d.text((10, 4), caption, fill=(0, 0, 0), font=_font(14))
     centres = (bins[:-1] + bins[1:]) / 2
     for col, part in enumerate(("glyph", "background")):
         ox, oy = 10 + col * (W + 10), 30
         series = {}
-        for key in ("perspective", "interp_only", "distorted@all", "rectconv_up@all",
-                    "rectconv_up_rounded@all"):
+        for key in ("perspective", "interp_only", "reference@all", "distorted@all",
+                    "rectconv_up@all", "rectconv_up_rounded@all"):
             if key in bias:
                 h = np.asarray(bias[key][part][which], float)
                 series[key.split("@")[0]] = h / max(h.sum(), 1)
+        total = sum(series.values())
+        used = np.nonzero(total > 1e-3 * total.max())[0]
+        lo, hi = bins[max(used[0] - 1, 0)], bins[min(used[-1] + 2, len(bins) - 1)]
         ymax = max(float(s.max()) for s in series.values()) * 1.05
         x0, x1, y0, y1 = ox + m, ox + W - 10, oy + H - 30, oy + 10
+
+        def px(v, x0=x0, x1=x1, lo=lo, hi=hi):
+            return x0 + (v - lo) / (hi - lo) * (x1 - x0)
+
         d.rectangle([x0, y1, x1, y0], outline=(0, 0, 0))
-        for t in np.linspace(bins[0], bins[-1], 7):
-            x = x0 + (t - bins[0]) / (bins[-1] - bins[0]) * (x1 - x0)
-            d.line([x, y0, x, y0 + 4], fill=(0, 0, 0))
-            d.text((x - 8, y0 + 6), f"{t:.0f}", fill=(0, 0, 0), font=_font(11))
+        for t in np.arange(np.ceil(lo), hi + 1e-9, 2.0):
+            d.line([px(t), y0, px(t), y0 + 4], fill=(0, 0, 0))
+            d.text((px(t) - 6, y0 + 6), f"{t:.0f}", fill=(0, 0, 0), font=_font(11))
         label = "winning logit" if which == "top" else "top-1 minus top-2 logit"
-        d.text((x0 + 120, y0 + 20), f"{label}, {part} pixels", fill=(0, 0, 0), font=_font(12))
+        d.text((x0 + 110, y0 + 20), f"{label}, {part} pixels", fill=(0, 0, 0), font=_font(12))
         for name, h in series.items():
-            pts = [(x0 + (c - bins[0]) / (bins[-1] - bins[0]) * (x1 - x0),
-                    y0 - v / ymax * (y0 - y1)) for c, v in zip(centres, h, strict=True)]
+            sel = (centres >= lo) & (centres <= hi)
+            pts = [(px(c), y0 - v / ymax * (y0 - y1)) for c, v in zip(centres[sel], h[sel],
+                                                                      strict=True)]
             d.line(pts, fill=COLOURS[name], width=2)
         for k, name in enumerate(series):
-            d.line([x0 + 8, y1 + 10 + 15 * k, x0 + 28, y1 + 10 + 15 * k], fill=COLOURS[name],
-                   width=3)
-            d.text((x0 + 32, y1 + 3 + 15 * k), NAMES[name], fill=(0, 0, 0), font=_font(11))
+            y = y0 + 42 + 15 * k
+            d.line([x0 + 8, y + 7, x0 + 28, y + 7], fill=COLOURS[name], width=3)
+            d.text((x0 + 32, y), NAMES[name], fill=(0, 0, 0), font=_font(11))
     sheet.save(path)
     return path

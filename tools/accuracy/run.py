@@ -61,7 +61,15 @@ def main() -> None:
     ap.add_argument("--no-readme", action="store_true", help="leave README.md alone")
     ap.add_argument("--update", action="store_true",
                     help="keep the other cameras and tasks of an existing accuracy.json")
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite accuracy.md and README's Results from accuracy.json")
     args = ap.parse_args()
+    if args.report_only:
+        data = json.loads((args.out / "accuracy.json").read_text())
+        (args.out / "accuracy.md").write_text(report.markdown(data))
+        if not args.no_readme:
+            report.update_readme(ROOT / "README.md", report.readme_section(data))
+        return
     seeds = list(range(args.seeds))
     tasks = args.tasks.split(",")
     figs = args.out / "figures"
