@@ -82,6 +82,13 @@ def grid(panels: list[tuple[str, np.ndarray]], cols: int, zoom: int = 2,
     return sheet
 
 
+def save(img: Image.Image, path: Path) -> Path:
+    """PNG with a 256-colour palette: the panels are flat label colours or smooth maps,
+    and the repository should not carry megabytes of figures."""
+    img.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+    return path
+
+
 def glyph_figure(example: dict, n: int, path: Path, caption: str) -> Path:
     panels = []
     for k in PANELS:
@@ -89,8 +96,7 @@ def glyph_figure(example: dict, n: int, path: Path, caption: str) -> Path:
             panels.append((TITLES[k], example["image"]))
         elif k in example:
             panels.append((TITLES[k], label_rgb(example[k], example["valid"], n)))
-    grid(panels, cols=5, caption=caption).save(path)
-    return path
+    return save(grid(panels, cols=5, caption=caption), path)
 
 
 def fidelity_figure(example: dict, path: Path, caption: str) -> Path:
@@ -100,8 +106,7 @@ def fidelity_figure(example: dict, path: Path, caption: str) -> Path:
     for k in PANELS[3:]:
         if k in example:
             panels.append((TITLES[k], logits_rgb(example[k], ref, valid)))
-    grid(panels, cols=5, caption=caption).save(path)
-    return path
+    return save(grid(panels, cols=5, caption=caption), path)
 
 
 def text_figure(example: dict, path: Path, caption: str) -> Path:
@@ -113,8 +118,7 @@ def text_figure(example: dict, path: Path, caption: str) -> Path:
         if k in example:
             p = np.where(valid, example[k], 0)
             panels.append((TITLES[k], np.repeat(p[..., None], 3, -1)))
-    grid(panels, cols=5, caption=caption).save(path)
-    return path
+    return save(grid(panels, cols=5, caption=caption), path)
 
 
 COLOURS = {"perspective": (0, 0, 0), "reference": (120, 120, 120), "interp_only": (148, 103, 189),
@@ -168,5 +172,4 @@ def histogram_figure(bias: dict, bins: np.ndarray, path: Path, caption: str,
             y = y0 + 42 + 15 * k
             d.line([x0 + 8, y + 7, x0 + 28, y + 7], fill=COLOURS[name], width=3)
             d.text((x0 + 32, y), NAMES[name], fill=(0, 0, 0), font=_font(11))
-    sheet.save(path)
-    return path
+    return save(sheet, path)
