@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import RectonnxError
-from .radial import RadialLens, scaled_xy
+from .radial import RadialLens, unit_rays
 
 
 class DoubleSphereLens(RadialLens):
@@ -30,7 +30,6 @@ class DoubleSphereLens(RadialLens):
             raise RectonnxError(f"double_sphere: xi must be greater than -1, got {xi}")
         self.xi, self.alpha = float(xi), float(alpha)
         self._setup()
-        self._z_min = float(np.cos(self.theta_max))
 
     def params(self) -> dict:
         return {"xi": self.xi, "alpha": self.alpha}
@@ -54,20 +53,13 @@ class DoubleSphereLens(RadialLens):
         """Straight from the unit ray, no angles: the paper's formula with d1 = 1."""
         x, y, z = rays[..., 0], rays[..., 1], rays[..., 2]
         u = z + self.xi
-        den = self.alpha * np.sqrt(x * x + y * y + u * u) + (1 - self.alpha) * u
-        with np.errstate(invalid="ignore", divide="ignore"):
-            valid = (z >= self._z_min) & (den > 0)
-            k = np.where(valid, 1.0 / den, 0.0)
-        return scaled_xy(rays, k), valid
+        return self._divided(rays, self.alpha * np.sqrt(x * x + y * y + u * u)
+                             + (1 - self.alpha) * u)
 
     def unproject(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = np.asarray(m, dtype=np.float64)
         a, xi = self.alpha, self.xi
-        r2 = m[..., 0] ** 2 + m[..., 1] ** 2
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r2) & (r2 <= self.r_max ** 2)
-            r2 = np.where(valid, r2, 0.0)
-            mz = (1 - a * a * r2) / (a * np.sqrt(np.maximum(1 - (2 * a - 1) * r2, 0.0)) + 1 - a)
-            k = (mz * xi + np.sqrt(mz * mz + (1 - xi * xi) * r2)) / (mz * mz + r2)
-        rays = np.stack([k * m[..., 0], k * m[..., 1], k * mz - xi], axis=-1)
-        return rays / np.linalg.norm(rays, axis=-1, keepdims=True), valid
+        r2, valid = self._squared_radius(m)
+        mz = (1 - a * a * r2) / (a * np.sqrt(np.maximum(1 - (2 * a - 1) * r2, 0.0)) + 1 - a)
+        k = (mz * xi + np.sqrt(np.maximum(mz * mz + (1 - xi * xi) * r2, 0.0))) / (mz * mz + r2)
+        return unit_rays(k * m[..., 0], k * m[..., 1], k * mz - xi), valid

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import RectonnxError
-from .radial import RadialLens, scaled_xy
+from .radial import RadialLens, unit_rays
 
 
 class EucmLens(RadialLens):
@@ -26,7 +26,6 @@ class EucmLens(RadialLens):
             raise RectonnxError(f"eucm: beta must be positive, got {beta}")
         self.alpha, self.beta = float(alpha), float(beta)
         self._setup()
-        self._z_min = float(np.cos(self.theta_max))
 
     def params(self) -> dict:
         return {"alpha": self.alpha, "beta": self.beta}
@@ -49,20 +48,13 @@ class EucmLens(RadialLens):
     def project(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Straight from the unit ray, no angles."""
         x, y, z = rays[..., 0], rays[..., 1], rays[..., 2]
-        den = self.alpha * np.sqrt(self.beta * (x * x + y * y) + z * z) + (1 - self.alpha) * z
-        with np.errstate(invalid="ignore", divide="ignore"):
-            valid = (z >= self._z_min) & (den > 0)
-            k = np.where(valid, 1.0 / den, 0.0)
-        return scaled_xy(rays, k), valid
+        return self._divided(rays, self.alpha * np.sqrt(self.beta * (x * x + y * y) + z * z)
+                             + (1 - self.alpha) * z)
 
     def unproject(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = np.asarray(m, dtype=np.float64)
         a, b = self.alpha, self.beta
-        r2 = m[..., 0] ** 2 + m[..., 1] ** 2
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r2) & (r2 <= self.r_max ** 2)
-            r2 = np.where(valid, r2, 0.0)
-            mz = (1 - b * a * a * r2) / (
-                a * np.sqrt(np.maximum(1 - (2 * a - 1) * b * r2, 0.0)) + 1 - a)
-        rays = np.stack([m[..., 0], m[..., 1], mz], axis=-1)
-        return rays / np.linalg.norm(rays, axis=-1, keepdims=True), valid
+        r2, valid = self._squared_radius(m)
+        mz = (1 - b * a * a * r2) / (
+            a * np.sqrt(np.maximum(1 - (2 * a - 1) * b * r2, 0.0)) + 1 - a)
+        return unit_rays(m[..., 0], m[..., 1], mz), valid

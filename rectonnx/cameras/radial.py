@@ -44,6 +44,12 @@ def scaled_xy(rays: np.ndarray, k: np.ndarray) -> np.ndarray:
     return out
 
 
+def unit_rays(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Stacked (x, y, z), normalised to unit length."""
+    rays = np.stack([x, y, z], axis=-1)
+    return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
 def angles_from_rays(rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(theta, cos_phi, sin_phi) of unit rays, with theta = atan2(|xy|, z) in [0, pi]."""
     rho = np.hypot(rays[..., 0], rays[..., 1])
@@ -162,6 +168,23 @@ class RadialLens:
                                          self.name)
         self.theta_max = self._inverse.x_max
         self.r_max = self._inverse.y_max
+        self._z_min = float(np.cos(self.theta_max))
+
+    def _divided(self, rays: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) / den of unit rays, valid inside the monotonic range where den > 0: the
+        closed-form projections of the sphere models (unified, EUCM, Double Sphere)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            valid = (rays[..., 2] >= self._z_min) & (den > 0)
+            k = np.where(valid, 1.0 / den, 0.0)
+        return scaled_xy(rays, k), valid
+
+    def _squared_radius(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|m|^2, set to 0 outside [0, r_max] (and valid False there): the closed-form
+        inverses then run on every element without warnings."""
+        r2 = m[..., 0] ** 2 + m[..., 1] ** 2
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(r2) & (r2 <= self.r_max ** 2)
+        return np.where(valid, r2, 0.0), valid
 
     def theta_of_r(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact inverse of r_of_theta on [0, r_max]; valid is False outside it."""

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import RectonnxError
 from .distortion import RadTanLens
-from .radial import RadialLens, scaled_xy
+from .radial import RadialLens, unit_rays
 
 
 class UnifiedSphereLens(RadialLens):
@@ -26,7 +26,6 @@ class UnifiedSphereLens(RadialLens):
             raise RectonnxError(f"unified: xi must be >= 0, got {xi}")
         self.xi = float(xi)
         self._setup()
-        self._z_min = float(np.cos(self.theta_max))
 
     def params(self) -> dict:
         return {"xi": self.xi}
@@ -42,23 +41,14 @@ class UnifiedSphereLens(RadialLens):
 
     def project(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """m_u = (x, y) / (z + xi) of the unit ray."""
-        z = rays[..., 2]
-        den = z + self.xi
-        with np.errstate(invalid="ignore", divide="ignore"):
-            valid = (z >= self._z_min) & (den > 0)
-            k = np.where(valid, 1.0 / den, 0.0)
-        return scaled_xy(rays, k), valid
+        return self._divided(rays, rays[..., 2] + self.xi)
 
     def unproject(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = np.asarray(m, dtype=np.float64)
         xi = self.xi
-        r2 = m[..., 0] ** 2 + m[..., 1] ** 2
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r2) & (r2 <= self.r_max ** 2)
-            r2 = np.where(valid, r2, 0.0)
-            k = (xi + np.sqrt(np.maximum(1 + (1 - xi * xi) * r2, 0.0))) / (1 + r2)
-        rays = np.stack([k * m[..., 0], k * m[..., 1], k - xi], axis=-1)
-        return rays / np.linalg.norm(rays, axis=-1, keepdims=True), valid
+        r2, valid = self._squared_radius(m)
+        k = (xi + np.sqrt(np.maximum(1 + (1 - xi * xi) * r2, 0.0))) / (1 + r2)
+        return unit_rays(k * m[..., 0], k * m[..., 1], k - xi), valid
 
 
 class UnifiedLens(RadTanLens):
