@@ -71,6 +71,16 @@ def _positive(text: str) -> float:
     return v
 
 
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from e
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got '{text}'")
+    return v
+
+
 def _index(text: str) -> int:
     try:
         v = int(text)
@@ -199,7 +209,8 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         model = rewrite(src, cam, input_size=args.input_size, include=args.include,
                         exclude=args.exclude, orientation=args.orientation, scale=args.scale,
-                         report=report, ops=args.ops)
+                        report=report, ops=args.ops, min_offset=args.min_offset,
+                        depthwise=not args.no_depthwise)
     for w in caught:
         if issubclass(w.category, RuntimeWarning):  # numpy arithmetic, not the user's concern
             _log(args, f"rectonnx: note: {w.message}", 2)
@@ -421,6 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("--scale", type=_positive, default=1.0,
                     help="size of the rectified kernel relative to the measured tap spacing "
                          "(default 1.0)")
+    rw.add_argument("--min-offset", type=_non_negative, default=0.0, metavar="PX",
+                    help="keep a Conv whose largest offset is below PX input-feature pixels "
+                         "(default 0: rectify every layer); a speed setting, reported")
+    rw.add_argument("--no-depthwise", action="store_true",
+                    help="keep depthwise Convs as Convs (onnxruntime's DeformConv costs "
+                         "10-40x a depthwise Conv); a speed setting, reported")
     rw.add_argument("--json", action="store_true",
                     help="print a machine-readable summary on stdout "
                          "(docs/rewrite_summary.schema.json)")

@@ -126,6 +126,14 @@ def _explicit_dilated_same(node: ir.Node, shapes) -> None:
     node.attributes["auto_pad"] = ir.AttrString("auto_pad", "NOTSET")
 
 
+def _depthwise(node: ir.Node, wshape) -> bool:
+    """One input channel per group, more than one group (a Conv on a 1-channel input is
+    an ordinary Conv)."""
+    attr = node.attributes.get("group")
+    group = attr.as_int() if attr is not None else 1
+    return group > 1 and wshape[1] == 1
+
+
 def _check_regex(pattern: str | None, what: str) -> None:
     if pattern is None:
         return
@@ -138,7 +146,8 @@ def _check_regex(pattern: str | None, what: str) -> None:
 def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
             input_size: tuple[int, int] | None = None, include: str | None = None,
             exclude: str | None = None, orientation: str = "up", scale: float = 1.0,
-            report: Report | None = None, ops=DEFAULT_OPS) -> onnx.ModelProto:
+            report: Report | None = None, ops=DEFAULT_OPS, min_offset: float = 0.0,
+            depthwise: bool = True) -> onnx.ModelProto:
     """The model with every selected Conv (kernel > 1) rectified for `camera`.
 
     `input_size` (height, width) resizes the camera to the network's input size; by default
@@ -155,8 +164,16 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     `ops`: the operator kinds rectified, from spatial_ops.OP_KINDS ("conv", "pool",
     "convtranspose", "resize"; a comma-separated string or a sequence; default
     spatial_ops.DEFAULT_OPS).
+
+    Two speed settings, both off by default because they give up rectification: a Conv
+    whose largest offset (input-feature pixels) is below `min_offset` stays a Conv, and
+    `depthwise=False` keeps depthwise Convs (one input channel per group) as Convs, since
+    onnxruntime's DeformConv costs 10-40x a depthwise Conv (tools/bench_formulations.py).
+    Both are reported per layer and recorded in the settings.
     """
     ops = parse_ops(ops)
+    if not (np.isfinite(min_offset) and min_offset >= 0):
+        raise RectonnxError(f"min_offset must be a number >= 0, got {min_offset}")
     if orientation not in ORIENTATIONS:
         raise RectonnxError(f"orientation must be one of {ORIENTATIONS}, got '{orientation}'")
     if not (np.isfinite(scale) and scale > 0):
@@ -176,7 +193,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     taken = {v.name for g in graphs(graph) for n in g for v in n.outputs if v is not None}
     taken |= {v.name for v in graph.inputs}
     taken |= {name for g in graphs(graph) for name in g.initializers}
-    cache: dict[ConvGeometry, tuple[LayerOffsets, ir.Value]] = {}
+    cache: dict[ConvGeometry, LayerOffsets] = {}
+    values: dict[ConvGeometry, ir.Value] = {}
     batch_value: ir.Value | None = None
 
     for node in list(ir.traversal.RecursiveGraphIterator(graph)):
@@ -228,15 +246,24 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         if x.dtype not in (ir.DataType.FLOAT, None):
             raise RectonnxError(f"Conv '{node.name}': input type {x.dtype} is not supported "
                                 "(float32 only)")
+        if not depthwise and _depthwise(node, wshape):
+            entry.reason = "depthwise (kept: depthwise=False)"
+            continue
         geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
         if geom not in cache:
-            lo = layer_offsets(camera, geom, scale=scale, orientation=orientation)
+            cache[geom] = layer_offsets(camera, geom, scale=scale, orientation=orientation)
+        lo = cache[geom]
+        entry.max_offset = lo.max_abs
+        if lo.max_abs < min_offset:
+            entry.reason = f"offsets below min_offset ({lo.max_abs:.3g} < {min_offset:g} px)"
+            continue
+        if geom not in values:
             (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
             oname = unique_name(
                 f"rectconv_offsets_k{kh}x{kw}_s{sh}x{sw}_d{dh}x{dw}_{out_hw[0]}x"
                 f"{out_hw[1]}", taken)
-            cache[geom] = (lo, offsets_value(graph, lo, oname, taken))
-        lo, off = cache[geom]
+            values[geom] = offsets_value(graph, lo, oname, taken)
+        off = values[geom]
         chw = (lo.coarse.shape[0], *lo.out_size)
         home = node.graph
         if not static_batch:
@@ -249,9 +276,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         replace_conv(home, node, off, win)
         entry.converted = True
         entry.formulation = "DeformConv"
-        entry.max_offset = lo.max_abs
         entry.fallback = lo.fallback
-        entry.offsets = cache[geom][1].name
+        entry.offsets = values[geom].name
         entry.offsets_step = lo.step
         entry.interp_error = lo.interp_error
 
@@ -263,7 +289,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
 
     settings = {"input_size": [camera.width, camera.height], "include": include,
                 "exclude": exclude, "orientation": orientation, "scale": scale,
-                "camera_model": camera.model, "ops": list(ops)}
+                "camera_model": camera.model, "ops": list(ops), "min_offset": min_offset,
+                "depthwise": depthwise}
     report.settings = settings
     irm.metadata_props["rectonnx.version"] = __version__
     irm.metadata_props["rectonnx.calibration_sha256"] = calibration_hash(camera)

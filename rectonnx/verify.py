@@ -208,7 +208,10 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
     again = rewrite(orig, camera, input_size=(h, w), include=settings.get("include"),
                     exclude=settings.get("exclude"),
                     orientation=settings.get("orientation", "up"),
-                    scale=float(settings.get("scale", 1.0)))
+                    scale=float(settings.get("scale", 1.0)),
+                    ops=settings.get("ops", ["conv"]),  # before --ops: Convs only
+                    min_offset=float(settings.get("min_offset", 0.0)),
+                    depthwise=bool(settings.get("depthwise", True)))
     same = again.SerializeToString() == out.SerializeToString()
     ref_inits = {i.name: i for i in again.graph.initializer if i.name.startswith("rectconv_")}
     out_inits = {i.name: i for i in out.graph.initializer if i.name.startswith("rectconv_")}

@@ -437,6 +437,8 @@ USAGE_ROWS = [
      "expected WIDTHxHEIGHT"),
     (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--scale", "-1"],
      "must be a positive number"),
+    (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--min-offset", "-2"],
+     "must be a number >= 0"),
     (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--camera", "-1"], "must be >= 0"),
     (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--orientation", "left"],
      "invalid choice"),
