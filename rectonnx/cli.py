@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import threading
 import time
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 from . import __version__
 from .cameras import Camera, load_camera
@@ -59,6 +62,17 @@ def _crop(text: str) -> tuple[int, int, int, int]:
         raise argparse.ArgumentTypeError(f"crop must have x, y >= 0 and a positive size, got "
                                          f"'{text}'")
     return x, y, w, h
+
+
+def _up(text: str) -> tuple[float, float, float]:
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got '{text}'") from e
+    if len(v) != 3 or not all(math.isfinite(t) for t in v) or not any(v):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, not all zero, "
+                                         f"got '{text}'")
+    return v  # type: ignore[return-value]
 
 
 def _positive(text: str) -> float:
@@ -179,6 +193,9 @@ def _camera(args: argparse.Namespace, warn: bool = True) -> Camera:
     from .plan import check_camera, check_crop, check_input_size
 
     cam = load_camera(args.calib, camera=args.camera)
+    up = getattr(args, "up", None)
+    if up is not None:
+        cam = cam.with_up(np.asarray(up) / np.linalg.norm(up))
     crop = getattr(args, "crop", None)
     if crop is not None:
         check_crop(cam, crop)
@@ -402,6 +419,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="camera index in a multi-camera calibration (default 0)")
         sp.add_argument("--crop", type=_crop, metavar="X,Y,W,H",
                         help="the network sees this crop of the calibrated image")
+        sp.add_argument("--up", type=_up, metavar="X,Y,Z",
+                        help="the world's up direction in the camera frame, which the kernels "
+                             "keep vertical (default: the calibration's; -y for formats "
+                             "without one, WoodScape's from its extrinsics)")
         if size:
             sp.add_argument("--input-size", type=_size, metavar="WxH",
                             help="network input size; the (cropped) camera image is resized "

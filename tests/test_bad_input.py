@@ -440,6 +440,7 @@ USAGE_ROWS = [
     (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--min-offset", "-2"],
      "must be a number >= 0"),
     (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--camera", "-1"], "must be >= 0"),
+    (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--up", "0,0,0"], "not all zero"),
     (["rewrite", str(MODEL), str(WOODSCAPE), "o.onnx", "--orientation", "left"],
      "invalid choice"),
     (["show", str(WOODSCAPE)], "-o/--output"),

@@ -268,3 +268,25 @@ def test_internal_errors_are_one_line_exit_3_and_debug_shows_the_traceback(monke
     assert len(err.splitlines()) == 1 and not (tmp_path / "o.onnx").exists()
     with pytest.raises(ZeroDivisionError):
         main(["rewrite", str(MODEL), str(CALIB), str(tmp_path / "o.onnx"), "--debug"])
+
+
+def test_up_flag_turns_the_kernels_and_check_needs_the_same_up(tmp_path, capsys):
+    """--up replaces the calibration's up direction: the offsets change (kernels turn), the
+    calibration hash covers it, so `check` passes with the same --up and fails without."""
+    plain, turned = tmp_path / "plain.onnx", tmp_path / "turned.onnx"
+    size = ["--input-size", "160x121", "-q"]
+    assert main(["rewrite", str(MODEL), str(CALIB), str(plain), *size]) == 0
+    assert main(["rewrite", str(MODEL), str(CALIB), str(turned), *size, "--up", "1,0,0"]) == 0
+
+    def offsets(path):
+        m = onnx.load(str(path))
+        return {i.name: numpy_helper.to_array(i) for i in m.graph.initializer
+                if i.name.startswith("rectconv_offsets")}
+
+    a, b = offsets(plain), offsets(turned)
+    assert a.keys() == b.keys()
+    assert max(float(np.abs(a[k] - b[k]).max()) for k in a) > 0.5
+    code, _, err = run_cli(capsys, "check", MODEL, CALIB, turned, "--no-torch", "--up", "1,0,0")
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "check", MODEL, CALIB, turned, "--no-torch")
+    assert code == 1 and "calibration" in err

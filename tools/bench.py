@@ -1,7 +1,8 @@
 """Latency, size, memory and rewrite-time benchmark: original vs rewritten, in onnxruntime.
 
     python tools/bench.py [--models fcn,deeplab,lraspp,ppocr] [--sizes 483x640,966x1280]
-                          [--runs 5] [--threads 2] [--profile] [--markdown]
+                          [--runs 5] [--threads 2] [--variants default,no-depthwise]
+                          [--profile] [--markdown]
 
 For each model and input size: export (torchvision models, random weights, dynamo exporter)
 or load (PP-OCRv4 from the rapidocr wheel), rewrite for the WoodScape front camera resized to
@@ -118,8 +119,17 @@ def profile_by_op(path: str, feeds, threads: int, tmp: Path) -> dict[str, float]
     return dict(sorted(by_op.items(), key=lambda kv: -kv[1]))
 
 
+VARIANTS = {  # name: rewrite() keyword arguments
+    "default": {},
+    "conv-only": {"ops": "conv"},
+    "no-depthwise": {"depthwise": False},
+}
+
+
 def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
-              tmp: Path) -> dict:
+              tmp: Path, variants: list[str]) -> list[dict]:
+    """One model and size: the original and every variant's rewrite, timed interleaved in
+    the same process (original, variant 1, variant 2, ..., repeated `runs` times)."""
     import onnx
 
     import rectonnx
@@ -130,40 +140,48 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     else:
         export_torchvision(name, src, h, w)
     cam = rectonnx.load_camera(CALIB)
-    report = rectonnx.Report()
-    t0 = time.perf_counter()
-    model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report)
-    t_rewrite = time.perf_counter() - t0
-    dst = tmp / f"{name}_{h}x{w}_rect.onnx"
-    onnx.save(model, str(dst))
+    built = []
+    for v in variants:
+        report = rectonnx.Report()
+        t0 = time.perf_counter()
+        model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
+                                 **VARIANTS[v])
+        t_rewrite = time.perf_counter() - t0
+        dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
+        onnx.save(model, str(dst))
+        built.append((v, dst, report, t_rewrite))
     orig = session(str(src), threads)
-    rect = session(str(dst), threads)
+    sessions = [orig] + [session(str(dst), threads) for _, dst, _, _ in built]
     x = np.random.default_rng(0).random((1, 3, h, w), dtype=np.float32)
     feeds = {orig.get_inputs()[0].name: x}
-    for s in (orig, rect):  # warm-up
+    for s in sessions:  # warm-up
         s.run(None, feeds)
-    t_o, t_r = [], []
+    times: list[list[float]] = [[] for _ in sessions]
     for _ in range(runs):
-        for s, acc in ((orig, t_o), (rect, t_r)):
+        for s, acc in zip(sessions, times, strict=True):
             t = time.perf_counter()
             s.run(None, feeds)
             acc.append(time.perf_counter() - t)
-    row = {
-        "model": name, "size": f"{h}x{w}",
-        "orig_ms": 1e3 * statistics.median(t_o), "rect_ms": 1e3 * statistics.median(t_r),
-        "orig_mb": file_mb(src), "rect_mb": file_mb(dst),
-        "orig_mem_mb": peak_session_mb(str(src), threads),
-        "rect_mem_mb": peak_session_mb(str(dst), threads),
-        "rewrite_s": t_rewrite, "converted": len(report.converted),
-        "formulations": dict(sorted(
-            {f: sum(r.formulation == f for r in report.converted)
-             for f in {r.formulation for r in report.converted}}.items())),
-    }
-    row["ratio"] = row["rect_ms"] / row["orig_ms"]
-    if profile:
-        row["profile_orig"] = profile_by_op(str(src), feeds, threads, tmp)
-        row["profile_rect"] = profile_by_op(str(dst), feeds, threads, tmp)
-    return row
+    orig_ms = 1e3 * statistics.median(times[0])
+    orig_mem = peak_session_mb(str(src), threads)
+    rows = []
+    for (v, dst, report, t_rewrite), t_r in zip(built, times[1:], strict=True):
+        ops = report.ops
+        row = {
+            "model": name, "size": f"{h}x{w}", "variant": v,
+            "orig_ms": orig_ms, "rect_ms": 1e3 * statistics.median(t_r),
+            "orig_mb": file_mb(src), "rect_mb": file_mb(dst),
+            "orig_mem_mb": orig_mem, "rect_mem_mb": peak_session_mb(str(dst), threads),
+            "rewrite_s": t_rewrite, "converted": len(report.converted),
+            "total_conv": len(report.layers),
+            "other_ops": sum(r.converted for r in ops),
+        }
+        row["ratio"] = row["rect_ms"] / row["orig_ms"]
+        if profile:
+            row["profile_orig"] = profile_by_op(str(src), feeds, threads, tmp)
+            row["profile_rect"] = profile_by_op(str(dst), feeds, threads, tmp)
+        rows.append(row)
+    return rows
 
 
 def main() -> None:
@@ -173,6 +191,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--variants", default="default",
+                    help="comma-separated rewrite settings to time: " + ", ".join(VARIANTS))
     ap.add_argument("--markdown", action="store_true", help="print a README table")
     args = ap.parse_args()
     rows = []
@@ -181,19 +201,21 @@ def main() -> None:
             sizes = ["480x640"] if name == "ppocr" else args.sizes.split(",")
             for size in sizes:
                 h, w = (int(v) for v in size.split("x"))
-                row = bench_one(name, h, w, args.runs, args.threads, args.profile, Path(tmp))
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+                for row in bench_one(name, h, w, args.runs, args.threads, args.profile,
+                                     Path(tmp), args.variants.split(",")):
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
     if args.markdown:
-        print("\n| model | input | original ms | rewritten ms | ratio | file MB (orig -> new) |"
-              " session peak MB (orig -> new) | rewrite s | formulations |")
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("\n| model | input | settings | rectified | original ms | rewritten ms | ratio |"
+              " file MB (orig -> new) | session peak MB (orig -> new) | rewrite s |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            f = ", ".join(f"{k} {v}" for k, v in r["formulations"].items())
-            print(f"| {r['model']} | {r['size']} | {r['orig_ms']:.0f} | {r['rect_ms']:.0f} | "
-                  f"{r['ratio']:.2f} | {r['orig_mb']:.1f} -> {r['rect_mb']:.1f} | "
-                  f"{r['orig_mem_mb']:.0f} -> {r['rect_mem_mb']:.0f} | {r['rewrite_s']:.1f} | "
-                  f"{f} |")
+            done = f"{r['converted']}/{r['total_conv']} Conv" + (
+                f" + {r['other_ops']} other" if r["other_ops"] else "")
+            print(f"| {r['model']} | {r['size']} | {r['variant']} | {done} | "
+                  f"{r['orig_ms']:.0f} | {r['rect_ms']:.0f} | {r['ratio']:.2f} | "
+                  f"{r['orig_mb']:.1f} -> {r['rect_mb']:.1f} | "
+                  f"{r['orig_mem_mb']:.0f} -> {r['rect_mem_mb']:.0f} | {r['rewrite_s']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 conv only against conv + each further operator kind, per incidence band.
 
     PYTHONPATH=. python tools/fidelity_ops_accuracy.py [--model fcn|ppocr] [--seeds 3]
-        [--camera woodscape] [--variants conv,conv+pool,...]
+        [--camera woodscape] [--variants "conv;conv,resize;conv,resize/no-depthwise"]
 
 The same worlds, reference tiles and metric as `tools/accuracy/run.py` (mean channel
 correlation r with the perspective reference and relative error, per band), with its method
@@ -53,7 +53,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--camera", default="woodscape", choices=list(A.CAMERAS))
     ap.add_argument("--variants", default=None,
-                    help="';'-separated --ops settings, each optionally '@form' (ConvTranspose)")
+                    help="';'-separated --ops settings, each optionally '@form' (ConvTranspose)"
+                         " and '/no-depthwise' (depthwise Convs kept)")
     args = ap.parse_args()
     variants = tuple(args.variants.split(";")) if args.variants else VARIANTS[args.model]
     title, file, index = A.CAMERAS[args.camera]
@@ -68,12 +69,13 @@ def main() -> None:
         out = [M.Direct("distorted", net, prep), M.Views("oracle", net, prep,
                                                          geo.tilings["oracle"])]
         for v in variants:
-            ops, _, form = v.partition("@")  # 'kinds@pull': a ConvTranspose form
+            spec, nodw, _ = v.partition("/no-depthwise")  # depthwise Convs kept as Convs
+            ops, _, form = spec.partition("@")  # 'kinds@pull': a ConvTranspose form
             saved = spatial_ops.TRANSPOSE_FORM
             spatial_ops.TRANSPOSE_FORM = form or saved
             try:
                 out.append(M.rectconv(NAME.get(v, v), path, geo.cam, size, prep, taps,
-                                      orientation="up", ops=ops))
+                                      orientation="up", ops=ops, depthwise=not nodw))
             finally:
                 spatial_ops.TRANSPOSE_FORM = saved
         return out, net
