@@ -7,7 +7,9 @@ it times, interleaved in one run: the plain Conv; DeformConv (what rectonnx emit
 GridSample over all taps + Reshape + 1x1 Conv; and a Gather-based bilinear im2col (four
 corners) + 1x1 Conv. Offsets are random in [-1.5, 1.5] px (timing does not depend on their
 values). Printed: median ms and the ratio to Conv; and the largest difference between the
-GridSample and DeformConv outputs (they compute the same thing).
+GridSample and DeformConv outputs (they compute the same thing). "DeformConv/4" is
+DeformConv on a quarter of the rows run four times: an upper bound on what splitting a
+layer into row bands would gain (a real split also computes halo rows).
 """
 
 from __future__ import annotations
@@ -94,16 +96,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=7)
     args = ap.parse_args()
-    kinds = ["Conv", "DeformConv", "GridSample", "Gather"]
+    kinds = ["Conv", "DeformConv", "GridSample", "Gather", "DeformConv/4"]
     for c, o, k, s, g, h, w in SHAPES:
-        sess = {kd: build(kd, c, o, k, s, g, h, w) for kd in kinds}
+        sess = {kd: build(kd, c, o, k, s, g, h, w) for kd in kinds[:4]}
+        # DeformConv on a quarter of the rows, run 4 times: the best that splitting a layer
+        # into 4 row bands could do (no halo rows), since onnxruntime's kernel re-reads its
+        # sampling plan (32 bytes a tap and pixel) for every channel
+        sess["DeformConv/4"] = build("DeformConv", c, o, k, s, g, h // 4, w)
         x = np.random.default_rng(1).random((1, c, h, w), dtype=np.float32)
-        outs = {kd: se.run(None, {"x": x})[0] for kd, se in sess.items()}
+        feeds = {kd: {"x": x} for kd in kinds}
+        feeds["DeformConv/4"] = {"x": np.ascontiguousarray(x[:, :, : h // 4])}
+        outs = {kd: se.run(None, feeds[kd])[0] for kd, se in sess.items()}
         times = {kd: [] for kd in kinds}
         for _ in range(args.runs):
             for kd, se in sess.items():
                 t0 = time.perf_counter()
-                se.run(None, {"x": x})
+                for _ in range(4 if kd == "DeformConv/4" else 1):
+                    se.run(None, feeds[kd])
                 times[kd].append(time.perf_counter() - t0)
         med = {kd: 1e3 * float(np.median(v)) for kd, v in times.items()}
         diff = np.abs(outs["GridSample"] - outs["DeformConv"]).max() / np.abs(

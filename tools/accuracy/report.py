@@ -325,7 +325,7 @@ def markdown(data: dict) -> str:
              f"({len(s['seeds'])} seeds, every camera resized to a central focal of "
              f"{s.get('focal', 85):.0f} px/rad, "
              f"{data.get('seconds', 0) / 60:.0f} min). Method, worlds and metrics: see "
-             "`tools/accuracy/` (module docstrings) and the notes in README.md's Results.", ""]
+             "`tools/accuracy/` (module docstrings) and docs/accuracy_notes.md.", ""]
     if data.get("skipped"):
         parts += ["Skipped (calibration not readable by this rectonnx yet):", ""]
         parts += [f"- {v}" for v in data["skipped"].values()] + [""]
