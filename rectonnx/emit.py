@@ -1,7 +1,19 @@
 """Emitting a rectified convolution into the graph (the formulation of one layer).
 
-Today one formulation: ONNX DeformConv (opset 19) with the offsets as a constant input,
-expanded in-graph to the batch size when the batch is dynamic.
+Two formulations, both ONNX DeformConv (opset 19) with the offsets as a constant input,
+expanded in-graph to the batch size when the batch is dynamic:
+
+- "DeformConv": the Conv's own weights, bias and attributes (`replace_conv`).
+- "mix+sample" (`replace_conv_mixed`), for stride-1 Convs with far fewer outputs than
+  inputs: sampling is linear, so W_t . x(p + r_t) = (W_t . x)(p + r_t). A 1x1 Conv first
+  mixes the C inputs into T * O channels (tap t's O outputs), then a 1x1 DeformConv with
+  one offset group per tap samples each block at that tap's place and sums the blocks.
+  onnxruntime's DeformConv spends most of its time interpolating (channels x taps x
+  pixels); this interpolates T * O channels instead of T * C, and the mixing runs in
+  onnxruntime's fast Conv. The reordered weights and the summing weights are built in the
+  graph from the original weight (folded when the session is created), so the file does
+  not grow. Measured (tools/bench_formulations.py, 2 threads): faster at O = C / 4 and below
+  (2048 -> 512: 1.4x Conv against 1.8-1.9x; 256 -> 64: 1.5x against 2.4x), slower at O = C / 2.
 
 Offsets are stored compactly: the coarse field as an initializer and a constant Resize
 (linear, align_corners) to the layer's output size, which onnxruntime folds into a constant
@@ -74,6 +86,70 @@ def expand_to_batch(graph: ir.Graph, conv: ir.Node, off: ir.Value, chw: tuple[in
     exp.outputs[0].name = unique_name(f"{off.name}_batched", taken)
     graph.insert_before(conv, [cat, exp])
     return exp.outputs[0]
+
+
+MIXED_MAX_RATIO = 0.25  # outputs / inputs at or below which "mix+sample" is used (measured)
+
+
+def mixable(win: Window, wshape, group: int, in_hw, out_hw) -> bool:
+    """Whether "mix+sample" applies and is expected to win: group 1, stride 1, the output
+    the size of the input (the 1x1 DeformConv keeps the size), O <= C * MIXED_MAX_RATIO."""
+    o, c = wshape[0], wshape[1]
+    return (group == 1 and tuple(win.stride) == (1, 1) and in_hw is not None
+            and tuple(in_hw) == tuple(out_hw) and o <= c * MIXED_MAX_RATIO)
+
+
+def replace_conv_mixed(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: Window,
+                       wshape, taken: set[str]) -> None:
+    """Swap `conv` for the "mix+sample" pair (module docstring): Conv 1x1 to T * O
+    channels, then a 1x1 DeformConv with offset_group T and summing weights."""
+    x, w = conv.inputs[0], conv.inputs[1]
+    b = conv.inputs[2] if len(conv.inputs) > 2 else None
+    o, c, kh, kw = (int(v) for v in wshape)
+    t = kh * kw
+    base = conv.name or "conv"
+
+    def const(data: np.ndarray, what: str) -> ir.Value:
+        name = unique_name(f"{base}_{what}", taken)
+        v = ir.Value(name=name, const_value=ir.tensor(data, name=name))
+        graph.register_initializer(v)
+        return v
+
+    def node(op, inputs, attrs, what):
+        n = ir.node(op, inputs, attrs, name=unique_name(f"{base}/{what}", taken))
+        n.outputs[0].name = unique_name(f"{base}_{what}", taken)
+        return n
+
+    # tap-major weights: (kh, kw, O, C) -> (T * O, C, 1, 1), channel t * O + o
+    tw = node("Transpose", [w], {"perm": [2, 3, 0, 1]}, "tap_weights_t")
+    tr = node("Reshape", [tw.outputs[0], const(np.array([t * o, c, 1, 1], np.int64),
+                                                "tap_weights_shape")], {}, "tap_weights")
+    mix = node("Conv", [x, tr.outputs[0]], {"kernel_shape": [1, 1]}, "taps")
+    # summing weights (O, T * O, 1, 1): output o adds channel t * O + o of every tap
+    zeros = node("ConstantOfShape", [const(np.array([o, o], np.int64), "eye_shape")],
+                 {"value": ir.tensor(np.zeros(1, np.float32))}, "eye_zeros")
+    eye = node("EyeLike", [zeros.outputs[0]], {}, "eye")
+    tiled = node("Tile", [eye.outputs[0], const(np.array([1, t], np.int64), "eye_tiles")], {},
+                 "sum_weights_2d")
+    summing = node("Reshape", [tiled.outputs[0], const(np.array([o, t * o, 1, 1], np.int64),
+                                                       "sum_weights_shape")], {},
+                   "sum_weights")
+    # the 1x1 DeformConv samples at p + offset: add each tap's regular place
+    ti, tj = np.meshgrid(np.arange(kh), np.arange(kw), indexing="ij")
+    dh, dw = win.dilation
+    shift = np.stack([ti.reshape(-1) * dh - win.pads[0], tj.reshape(-1) * dw - win.pads[1]],
+                     axis=1).reshape(1, 2 * t, 1, 1).astype(np.float32)
+    moved = node("Add", [offsets, const(shift, "tap_places")], {}, "tap_offsets")
+    inputs = [mix.outputs[0], summing.outputs[0], moved.outputs[0]] + (
+        [b] if b is not None else [])
+    new = ir.node("DeformConv", inputs, {"kernel_shape": [1, 1], "offset_group": t},
+                  name=conv.name, doc_string=(
+                      "RectConv (mix+sample): was a Conv; samples the taps' mixed channels "
+                      "at offsets computed from the camera calibration"))
+    graph.insert_before(conv, [tw, tr, mix, zeros, eye, tiled, summing, moved])
+    old_out = conv.outputs[0]
+    ir.convenience.replace_nodes_and_values(graph, conv, [conv], [new], [old_out],
+                                            [new.outputs[0]])
 
 
 def replace_conv(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: Window) -> None:

@@ -30,8 +30,10 @@ from .emit import (
     batch_of,
     const_i64,
     expand_to_batch,
+    mixable,
     offsets_value,
     replace_conv,
+    replace_conv_mixed,
     unique_name,
 )
 from .errors import RectonnxError
@@ -273,9 +275,15 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         elif batch_dim != 1:
             off = expand_to_batch(home, node, off, chw, const_i64(
                 graph, [batch_dim], taken, "rectconv_batch"), taken)
-        replace_conv(home, node, off, win)
+        attr = node.attributes.get("group")
+        if mixable(win, wshape, attr.as_int() if attr is not None else 1,
+                   spatial_shape(shapes, x), out_hw):
+            replace_conv_mixed(home, node, off, win, wshape, taken)
+            entry.formulation = "mix+sample"
+        else:
+            replace_conv(home, node, off, win)
+            entry.formulation = "DeformConv"
         entry.converted = True
-        entry.formulation = "DeformConv"
         entry.fallback = lo.fallback
         entry.offsets = values[geom].name
         entry.offsets_step = lo.step

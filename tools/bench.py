@@ -10,7 +10,8 @@ that size, then time the original and the rewritten model in onnxruntime with th
 session options, runs interleaved (original, rewritten, original, ...), and report medians and
 their ratio. Also: file sizes, peak resident memory of a process that only creates the
 session (a child process each, so one does not inflate the other), and rewrite time. With
---profile, onnxruntime's profiler splits the rewritten model's time by op type.
+--profile, onnxruntime's profiler splits both models' time by op type and gives each
+rectified layer's time before and after (printed as a table with --markdown).
 Ratios are only comparable within one run (same machine, same load).
 """
 
@@ -105,18 +106,35 @@ def file_mb(path: Path) -> float:
     return sum(p.stat().st_size for p in path.parent.glob(path.name + "*")) / 1e6
 
 
-def profile_by_op(path: str, feeds, threads: int, tmp: Path) -> dict[str, float]:
+def profile(path: str, feeds, threads: int, tmp: Path) -> tuple[dict, dict]:
+    """onnxruntime's profiler over two runs: mean ms by op type and by node name."""
     s = session(path, threads, profile=str(tmp / "prof"))
     for _ in range(2):
         s.run(None, feeds)
     prof = s.end_profiling()
     events = json.loads(Path(prof).read_text())
     by_op: dict[str, float] = defaultdict(float)
+    by_node: dict[str, float] = defaultdict(float)
     for e in events:
         if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
             by_op[e["args"]["op_name"]] += e["dur"] / 1e3 / 2
+            by_node[e["name"][: -len("_kernel_time")]] += e["dur"] / 1e3 / 2
     os.unlink(prof)
-    return dict(sorted(by_op.items(), key=lambda kv: -kv[1]))
+    return (dict(sorted(by_op.items(), key=lambda kv: -kv[1])),
+            dict(sorted(by_node.items(), key=lambda kv: -kv[1])))
+
+
+def layer_costs(report, orig_nodes: dict, rect_nodes: dict) -> list[dict]:
+    """Per rectified layer: its time in the original (the Conv, with whatever onnxruntime
+    fused into it) and in the rewrite (the DeformConv), matched by node name (the pass
+    keeps the Conv's name; onnxruntime's fusions add suffixes)."""
+    def t(nodes, name):
+        return sum(v for k, v in nodes.items() if k == name or k.startswith(name + "_"))
+
+    rows = [{"layer": r.name, "kernel": "x".join(map(str, r.kernel)),
+             "orig_ms": t(orig_nodes, r.name), "rect_ms": t(rect_nodes, r.name)}
+            for r in report.converted]
+    return sorted(rows, key=lambda r: -(r["rect_ms"] - r["orig_ms"]))
 
 
 VARIANTS = {  # name: rewrite() keyword arguments
@@ -178,10 +196,15 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
         }
         row["ratio"] = row["rect_ms"] / row["orig_ms"]
         if profile:
-            row["profile_orig"] = profile_by_op(str(src), feeds, threads, tmp)
-            row["profile_rect"] = profile_by_op(str(dst), feeds, threads, tmp)
+            row["profile_orig"], orig_nodes = profile(str(src), feeds, threads, tmp)
+            row["profile_rect"], rect_nodes = profile(str(dst), feeds, threads, tmp)
+            row["layers"] = layer_costs(report, orig_nodes, rect_nodes)
         rows.append(row)
     return rows
+
+
+def _top(by_op: dict, n: int = 5) -> str:
+    return ", ".join(f"{k} {v:.0f}" for k, v in list(by_op.items())[:n])
 
 
 def main() -> None:
@@ -216,6 +239,17 @@ def main() -> None:
                   f"{r['orig_ms']:.0f} | {r['rect_ms']:.0f} | {r['ratio']:.2f} | "
                   f"{r['orig_mb']:.1f} -> {r['rect_mb']:.1f} | "
                   f"{r['orig_mem_mb']:.0f} -> {r['rect_mem_mb']:.0f} | {r['rewrite_s']:.1f} |")
+        for r in rows:
+            if "layers" not in r:
+                continue
+            print(f"\n{r['model']} {r['size']} {r['variant']}: by op type (ms), original "
+                  f"{_top(r['profile_orig'])}; rewritten {_top(r['profile_rect'])}")
+            print("\n| layer | kernel | original ms | rewritten ms | ratio |")
+            print("|---|---|---|---|---|")
+            for lay in r["layers"][:12]:
+                ratio = lay["rect_ms"] / lay["orig_ms"] if lay["orig_ms"] else float("nan")
+                print(f"| {lay['layer']} | {lay['kernel']} | {lay['orig_ms']:.1f} | "
+                      f"{lay['rect_ms']:.1f} | {ratio:.2f} |")
 
 
 if __name__ == "__main__":

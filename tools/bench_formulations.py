@@ -1,6 +1,10 @@
 """Per-layer formulations of a rectified conv, timed in onnxruntime (CPU, 2 threads).
 
-    python tools/bench_formulations.py [--runs 7]
+    python tools/bench_formulations.py [--runs 7] [--only ops|pass]
+
+First rectonnx's own two formulations of a layer ("DeformConv" and "mix+sample", see
+rectonnx/emit.py), made by the pass itself and timed against the Conv; then the
+standard-op candidates below.
 
 For representative layer shapes (3-channel 7x7 stem, 64/256/512-channel 3x3, depthwise 5x5)
 it times, interleaved in one run: the plain Conv; DeformConv (what rectonnx emits); one
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
@@ -92,10 +97,73 @@ def build(kind: str, c, o, k, s, g, h, w):
                                 providers=["CPUExecutionProvider"])
 
 
+# rectonnx's own formulations of one layer (the pass's choice forced either way):
+# C, O, k, dilation, H, W: FCN-ResNet50's head and DeepLabV3's ASPP branch at 483x640,
+# outputs = inputs / 2 and / 4, PP-OCRv4's FPN 3x3 convs at 480x640, a ResNet 3x3
+PASS_SHAPES = [(2048, 512, 3, 1, 61, 80), (2048, 256, 3, 12, 61, 80), (1024, 512, 3, 1, 61, 80),
+               (256, 64, 3, 1, 121, 160), (96, 24, 3, 1, 120, 160), (256, 256, 3, 2, 61, 80)]
+
+
+def pass_formulations(runs: int) -> None:
+    """The same Conv rewritten by rectonnx (WoodScape front camera resized to the map's
+    size) as a DeformConv and as "mix+sample" (rectonnx.emit), timed interleaved against
+    the Conv, 2 threads."""
+    import rectonnx
+    import rectonnx.emit as emit
+
+    cam0 = rectonnx.load_camera(Path(__file__).resolve().parents[1] / "models_fixture"
+                                / "woodscape_front_FV.json")
+    for c, o, k, d, h, w in PASS_SHAPES:
+        rng = np.random.default_rng(0)
+        wt = (rng.standard_normal((o, c, k, k)) / np.sqrt(c * k * k)).astype(np.float32)
+        pad = d * (k - 1) // 2
+        graph = helper.make_graph(
+            [helper.make_node("Conv", ["x", "W"], ["y"], name="conv", kernel_shape=[k, k],
+                              pads=[pad] * 4, dilations=[d, d])], "one",
+            [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, c, h, w])],
+            [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)],
+            [numpy_helper.from_array(wt, "W")])
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
+        models = {"Conv": model}
+        saved = emit.MIXED_MAX_RATIO
+        try:
+            for name, ratio in (("DeformConv", 0.0), ("mix+sample", float("inf"))):
+                emit.MIXED_MAX_RATIO = ratio
+                models[name] = rectonnx.rewrite(model, cam0.resized(w, h))
+        finally:
+            emit.MIXED_MAX_RATIO = saved
+        so = ort.SessionOptions()
+        so.intra_op_num_threads, so.inter_op_num_threads, so.log_severity_level = 2, 1, 3
+        sess = {n: ort.InferenceSession(m.SerializeToString(), so,
+                                        providers=["CPUExecutionProvider"])
+                for n, m in models.items()}
+        x = rng.random((1, c, h, w), dtype=np.float32)
+        outs = {n: se.run(None, {"x": x})[0] for n, se in sess.items()}
+        times = {n: [] for n in sess}
+        for _ in range(runs):
+            for n, se in sess.items():
+                t0 = time.perf_counter()
+                se.run(None, {"x": x})
+                times[n].append(time.perf_counter() - t0)
+        med = {n: 1e3 * float(np.median(v)) for n, v in times.items()}
+        diff = np.abs(outs["mix+sample"] - outs["DeformConv"]).max() / np.abs(
+            outs["DeformConv"]).max()
+        choice = "mix+sample" if o <= c * saved else "DeformConv"
+        print(f"pass: C{c} O{o} k{k} d{d} {h}x{w}: " + "  ".join(
+            f"{n} {med[n]:.1f} ms ({med[n] / med['Conv']:.2f}x)" for n in sess)
+            + f"  |mix-DeformConv| {diff:.1e}  (the pass picks {choice})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--only", choices=["ops", "pass"], default=None,
+                    help="only the standard-op formulations, or only rectonnx's own")
     args = ap.parse_args()
+    if args.only != "ops":
+        pass_formulations(args.runs)
+    if args.only == "pass":
+        return
     kinds = ["Conv", "DeformConv", "GridSample", "Gather", "DeformConv/4"]
     for c, o, k, s, g, h, w in SHAPES:
         sess = {kd: build(kd, c, o, k, s, g, h, w) for kd in kinds[:4]}

@@ -1,0 +1,114 @@
+"""The "mix+sample" formulation (emit.replace_conv_mixed): a stride-1 Conv with far fewer
+outputs than inputs becomes a 1x1 Conv to T x O channels and a 1x1 DeformConv with one
+offset group per tap. It must compute what the plain DeformConv form computes: onnxruntime
+against the torch reference (`rectify_module`, torchvision's deform_conv2d on the original
+weights) within 1e-4 of the output's scale, for dilation, non-square kernels, no bias and a
+dynamic batch; it must store nothing large (the reordered and summing weights are built in
+the graph from the original weight); and Convs it does not suit keep the DeformConv form.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from onnx import TensorProto, helper
+from torch import nn
+
+from rectonnx import Report, rewrite
+from rectonnx.reference import rectify_module
+
+from .conftest import relative_error, run_ort
+
+TOL = 1e-4
+H, W = 45, 60
+
+
+@pytest.fixture(scope="module")
+def cam(woodscape):
+    return woodscape.resized(W, H)
+
+
+def _torch(cin: int, cout: int, kernel, dilation, pads, bias: bool) -> nn.Module:
+    torch.manual_seed(0)
+    return nn.Sequential(nn.Conv2d(3, cin, 3, padding=1), nn.ReLU(),
+                         nn.Conv2d(cin, cout, kernel, padding=pads, dilation=dilation,
+                                   bias=bias)).eval()
+
+
+def _onnx(net: nn.Module, batch="N") -> onnx.ModelProto:
+    stem, head = net[0], net[2]
+
+    def init(name, t):
+        return onnx.numpy_helper.from_array(t.detach().numpy(), name)
+
+    attrs = {"kernel_shape": list(head.kernel_size), "dilations": list(head.dilation),
+             "pads": [*head.padding, *head.padding]}
+    nodes = [helper.make_node("Conv", ["x", "w0", "b0"], ["a"], name="stem", pads=[1] * 4),
+             helper.make_node("Relu", ["a"], ["r"], name="relu"),
+             helper.make_node("Conv", ["r", "w1"] + (["b1"] if head.bias is not None else []),
+                              ["y"], name="head", **attrs)]
+    inits = [init("w0", stem.weight), init("b0", stem.bias), init("w1", head.weight)]
+    if head.bias is not None:
+        inits.append(init("b1", head.bias))
+    g = helper.make_graph(nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT,
+                                                                     [batch, 3, H, W])],
+                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], inits)
+    return helper.make_model(g, opset_imports=[helper.make_opsetid("", 19)])
+
+
+CASES = {  # cin, cout, kernel, dilation, padding, bias
+    "3x3": (16, 4, (3, 3), (1, 1), (1, 1), True),
+    "3x3 dilated 2": (16, 4, (3, 3), (2, 2), (2, 2), True),
+    "5x5 no bias": (12, 3, (5, 5), (1, 1), (2, 2), False),
+    "3x5": (16, 4, (3, 5), (1, 1), (1, 2), True),
+}
+
+
+@pytest.mark.parametrize("case", CASES, ids=list(CASES))
+def test_mix_and_sample_equals_the_torch_reference(case, cam):
+    net = _torch(*CASES[case])
+    rep = Report()
+    out = rewrite(_onnx(net), cam, report=rep)
+    forms = {r.name: r.formulation for r in rep.converted}
+    assert forms == {"stem": "DeformConv", "head": "mix+sample"}
+    head = next(n for n in out.graph.node if n.name == "head")
+    assert head.op_type == "DeformConv"
+    kh, kw = CASES[case][2]
+    assert {a.name: a.i for a in head.attribute if a.name == "offset_group"} == {
+        "offset_group": kh * kw}
+    # nothing large is stored: the original weights, the offsets and small shape constants
+    originals = {"w0", "b0", "w1", "b1"}
+    for t in out.graph.initializer:
+        if t.name not in originals and not t.name.startswith("rectconv_offsets"):
+            assert np.prod(t.dims) <= 2 * kh * kw, t.name
+
+    x = torch.rand(2, 3, H, W, generator=torch.Generator().manual_seed(1))
+    ref = rectify_module(net, cam, input_size=(H, W))(x).detach().numpy()
+    got = run_ort(out, {"x": x.numpy()})[0]
+    assert relative_error(got, ref) < TOL
+    # and the formulation is not a no-op: the regular conv differs by far more
+    assert relative_error(net(x).detach().numpy(), ref) > 100 * TOL
+
+
+def test_mix_and_sample_equals_the_deformconv_form(cam, monkeypatch):
+    """The same layer in both formulations: equal outputs in onnxruntime."""
+    net = _torch(*CASES["3x3 dilated 2"])
+    mixed = rewrite(_onnx(net, batch=1), cam)
+    monkeypatch.setattr("rectonnx.emit.MIXED_MAX_RATIO", 0.0)
+    plain_rep = Report()
+    plain = rewrite(_onnx(net, batch=1), cam, report=plain_rep)
+    assert {r.formulation for r in plain_rep.converted} == {"DeformConv"}
+    x = np.random.default_rng(2).random((1, 3, H, W), dtype=np.float32)
+    a, b = run_ort(mixed, {"x": x})[0], run_ort(plain, {"x": x})[0]
+    assert relative_error(a, b) < 1e-5
+
+
+@pytest.mark.parametrize("cin,cout,pads", [(16, 16, (1, 1)), (16, 8, (1, 1)),
+                                           (16, 4, (0, 0))],
+                         ids=["as many outputs", "a half", "output smaller"])
+def test_convs_it_does_not_suit_keep_the_deformconv_form(cin, cout, pads, cam):
+    rep = Report()
+    rewrite(_onnx(_torch(cin, cout, (3, 3), (1, 1), pads, True)), cam, report=rep)
+    assert {r.name: r.formulation for r in rep.converted}["head"] == "DeformConv"
