@@ -1,7 +1,7 @@
 """Latency, size, memory and rewrite-time benchmark: original vs rewritten, in onnxruntime.
 
     python tools/bench.py [--models fcn,deeplab,lraspp,ppocr] [--sizes 483x640,966x1280]
-                          [--runs 5] [--threads 2] [--variants default,no-depthwise]
+                          [--runs 5] [--threads 2] [--variants 'default;no-depthwise']
                           [--profile] [--markdown]
 
 For each model and input size: export (torchvision models, random weights, dynamo exporter)
@@ -141,6 +141,8 @@ VARIANTS = {  # name: rewrite() keyword arguments
     "default": {},
     "conv-only": {"ops": "conv"},
     "no-depthwise": {"depthwise": False},
+    "conv-only,no-depthwise": {"ops": "conv", "depthwise": False},
+    "deformconv-only": {},  # every rectified Conv a plain DeformConv (no mix+sample)
 }
 
 
@@ -151,6 +153,7 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     import onnx
 
     import rectonnx
+    import rectonnx.emit as emit
 
     src = tmp / f"{name}_{h}x{w}.onnx"
     if name == "ppocr":
@@ -161,10 +164,15 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     built = []
     for v in variants:
         report = rectonnx.Report()
-        t0 = time.perf_counter()
-        model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
-                                 **VARIANTS[v])
-        t_rewrite = time.perf_counter() - t0
+        saved = emit.MIXED_MAX_RATIO
+        emit.MIXED_MAX_RATIO = 0.0 if v == "deformconv-only" else saved
+        try:
+            t0 = time.perf_counter()
+            model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
+                                     **VARIANTS[v])
+            t_rewrite = time.perf_counter() - t0
+        finally:
+            emit.MIXED_MAX_RATIO = saved
         dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
         onnx.save(model, str(dst))
         built.append((v, dst, report, t_rewrite))
@@ -193,6 +201,8 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
             "rewrite_s": t_rewrite, "converted": len(report.converted),
             "total_conv": len(report.layers),
             "other_ops": sum(r.converted for r in ops),
+            "formulations": {f: sum(r.formulation == f for r in report.converted)
+                             for f in sorted({r.formulation for r in report.converted})},
         }
         row["ratio"] = row["rect_ms"] / row["orig_ms"]
         if profile:
@@ -215,7 +225,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--variants", default="default",
-                    help="comma-separated rewrite settings to time: " + ", ".join(VARIANTS))
+                    help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS))
     ap.add_argument("--markdown", action="store_true", help="print a README table")
     args = ap.parse_args()
     rows = []
@@ -225,7 +235,7 @@ def main() -> None:
             for size in sizes:
                 h, w = (int(v) for v in size.split("x"))
                 for row in bench_one(name, h, w, args.runs, args.threads, args.profile,
-                                     Path(tmp), args.variants.split(",")):
+                                     Path(tmp), args.variants.split(";")):
                     rows.append(row)
                     print(json.dumps(row), flush=True)
     if args.markdown:
@@ -233,7 +243,9 @@ def main() -> None:
               " file MB (orig -> new) | session peak MB (orig -> new) | rewrite s |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
+            mixed = r.get("formulations", {}).get("mix+sample", 0)
             done = f"{r['converted']}/{r['total_conv']} Conv" + (
+                f" ({mixed} mix+sample)" if mixed else "") + (
                 f" + {r['other_ops']} other" if r["other_ops"] else "")
             print(f"| {r['model']} | {r['size']} | {r['variant']} | {done} | "
                   f"{r['orig_ms']:.0f} | {r['rect_ms']:.0f} | {r['ratio']:.2f} | "
