@@ -176,6 +176,23 @@ def _deconv_cases():
 
 
 @pytest.mark.parametrize("form", ["pull", "push", "splat", "nearest"])
+def _deconv_model(rng, kernel, stride, pads, opad, dil, group, bias):
+    """A 4 -> 6 channel ConvTranspose on a (2, 4, 5, 7) input: (x, weight, model)."""
+    cin, cout = 4, 6
+    x = rng.standard_normal((2, cin, 5, 7)).astype(np.float32)
+    w = rng.standard_normal((cin, cout // group, *kernel)).astype(np.float32)
+    inits = [onnx.numpy_helper.from_array(w, "w")]
+    inputs = ["x", "w"]
+    if bias:
+        inits.append(onnx.numpy_helper.from_array(
+            rng.standard_normal(cout).astype(np.float32), "b"))
+        inputs.append("b")
+    node = oh.make_node("ConvTranspose", inputs, ["y"], kernel_shape=list(kernel),
+                        strides=list(stride), pads=list(pads), output_padding=list(opad),
+                        dilations=list(dil), group=group)
+    return x, w, _model([node], x.shape, inits)
+
+
 def test_conv_transpose_with_zero_offsets_is_the_original_operator(form):
     """Every form (push: the adjoint's splats as a gather; splat: normalised by their
     density; pull: per-tap reads; nearest: the nearest painted tap, where kernel == stride)
@@ -185,19 +202,7 @@ def test_conv_transpose_with_zero_offsets_is_the_original_operator(form):
     both gather layouts."""
     rng = np.random.default_rng(3)
     for kernel, stride, pads, opad, dil, group, bias in _deconv_cases():
-        cin, cout = 4, 6
-        x = rng.standard_normal((2, cin, 5, 7)).astype(np.float32)
-        w = rng.standard_normal((cin, cout // group, *kernel)).astype(np.float32)
-        inits = [onnx.numpy_helper.from_array(w, "w")]
-        inputs = ["x", "w"]
-        if bias:
-            inits.append(onnx.numpy_helper.from_array(
-                rng.standard_normal(cout).astype(np.float32), "b"))
-            inputs.append("b")
-        node = oh.make_node("ConvTranspose", inputs, ["y"], kernel_shape=list(kernel),
-                            strides=list(stride), pads=list(pads), output_padding=list(opad),
-                            dilations=list(dil), group=group)
-        orig = _model([node], x.shape, inits)
+        x, w, orig = _deconv_model(rng, kernel, stride, pads, opad, dil, group, bias)
         expected = run_ort(orig, {"x": x})[0]
         if form == "nearest" and (kernel != stride or dil != (1, 1)):
             continue  # defined where the painted taps tile the output only

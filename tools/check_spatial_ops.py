@@ -80,19 +80,7 @@ def main() -> None:
         for kernel, stride, pads, opad, dil, group, bias in T._deconv_cases():
             if tform == "nearest" and (kernel != stride or dil != (1, 1)):
                 continue
-            cin, cout = 4, 6
-            x = rng.standard_normal((2, cin, 5, 7)).astype(np.float32)
-            w = rng.standard_normal((cin, cout // group, *kernel)).astype(np.float32)
-            inits = [onnx.numpy_helper.from_array(w, "w")]
-            inputs = ["x", "w"]
-            if bias:
-                inits.append(onnx.numpy_helper.from_array(
-                    rng.standard_normal(cout).astype(np.float32), "b"))
-                inputs.append("b")
-            node = oh.make_node("ConvTranspose", inputs, ["y"], kernel_shape=list(kernel),
-                                strides=list(stride), pads=list(pads),
-                                output_padding=list(opad), dilations=list(dil), group=group)
-            orig = T._model([node], x.shape, inits)
+            x, w, orig = T._deconv_model(rng, kernel, stride, pads, opad, dil, group, bias)
             want = run_ort(orig, {"x": x})[0]
             ts = so.TransposeSampling(None, kernel, stride, dil, pads[:2], (5, 7),
                                       want.shape[2:], tform)
