@@ -175,7 +175,6 @@ def _deconv_cases():
     ]
 
 
-@pytest.mark.parametrize("form", ["pull", "push", "splat", "nearest"])
 def _deconv_model(rng, kernel, stride, pads, opad, dil, group, bias):
     """A 4 -> 6 channel ConvTranspose on a (2, 4, 5, 7) input: (x, weight, model)."""
     cin, cout = 4, 6
@@ -193,6 +192,7 @@ def _deconv_model(rng, kernel, stride, pads, opad, dil, group, bias):
     return x, w, _model([node], x.shape, inits)
 
 
+@pytest.mark.parametrize("form", ["pull", "push", "splat", "nearest"])
 def test_conv_transpose_with_zero_offsets_is_the_original_operator(form):
     """Every form (push: the adjoint's splats as a gather; splat: normalised by their
     density; pull: per-tap reads; nearest: the nearest painted tap, where kernel == stride)
