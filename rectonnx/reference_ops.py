@@ -264,6 +264,10 @@ def _functional(gm, node, maps, camera, ops, include, exclude, scale, orientatio
     gm.add_submodule(target, new)
     with gm.graph.inserting_after(node):
         call = gm.graph.call_module(target, (src,))
+    # the new node stands where the call stood: later modules (a ConvTranspose2d after a
+    # functional interpolate) look up its place in the image and its shape
+    call.meta.update(node.meta)
+    maps[call] = m_out
     node.replace_all_uses_with(call)
     gm.graph.erase_node(node)
 

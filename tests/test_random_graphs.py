@@ -8,8 +8,9 @@ within 1/100 of what the rectification changed (where a network's rectified laye
 move its output, e.g. behind heavy downsampling, the second bound is the tighter one, so
 every graph is a real test).
 
-15 seeds run by default; the 200-seed sweep is `slow` (tools/run_random_graphs.py prints a
-table of it).
+15 seeds run by default, plus seed 164 (a functional nearest interpolate feeding a
+ConvTranspose2d, which the torch reference once lost track of); the 200-seed sweep is
+`slow` (tools/run_random_graphs.py prints a table of it).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pytest
 
 from . import random_cnn
 
-DEFAULT_SEEDS = range(15)
+DEFAULT_SEEDS = [*range(15), 164]
 SLOW_SEEDS = range(200)
 
 
