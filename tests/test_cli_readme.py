@@ -96,3 +96,15 @@ def test_torchvision_quick_start_runs_as_written(clone):
     out = "\n".join(run_block(lang, code, clone) for lang, code in bs)
     assert "17 of 20 Conv layers rectified" in out and "check passed" in out
     assert re.search(r"^\d+$", out.strip().splitlines()[-1])  # the argmax class index
+
+
+def test_ci_runs_the_readme_set_up_and_test_commands():
+    """Every command of the README's set-up and Tests blocks is a line of .ci/run (CI may
+    split a `&&` chain into lines), so what CI checks is what a user is told to run."""
+    ci = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()]
+    (_, setup), = [b for b in blocks("Set up and first result") if b[0] == "bash"]
+    (_, tests), = [b for b in blocks("Tests") if b[0] == "bash"]
+    wanted = [part.strip() for line in (setup + tests).splitlines() if line.strip()
+              for part in line.split("&&")]
+    wanted = [w for w in wanted if not w.startswith("rectonnx ")]  # wrapped over two lines
+    assert wanted and all(w in ci for w in wanted), [w for w in wanted if w not in ci]
