@@ -106,7 +106,7 @@ def file_mb(path: Path) -> float:
     return sum(p.stat().st_size for p in path.parent.glob(path.name + "*")) / 1e6
 
 
-def profile(path: str, feeds, threads: int, tmp: Path) -> tuple[dict, dict]:
+def profile_run(path: str, feeds, threads: int, tmp: Path) -> tuple[dict, dict]:
     """onnxruntime's profiler over two runs: mean ms by op type and by node name."""
     s = session(path, threads, profile=str(tmp / "prof"))
     for _ in range(2):
@@ -124,16 +124,43 @@ def profile(path: str, feeds, threads: int, tmp: Path) -> tuple[dict, dict]:
             dict(sorted(by_node.items(), key=lambda kv: -kv[1])))
 
 
-def layer_costs(report, orig_nodes: dict, rect_nodes: dict) -> list[dict]:
-    """Per rectified layer: its time in the original (the Conv, with whatever onnxruntime
-    fused into it) and in the rewrite (the DeformConv), matched by node name (the pass
-    keeps the Conv's name; onnxruntime's fusions add suffixes)."""
-    def t(nodes, name):
-        return sum(v for k, v in nodes.items() if k == name or k.startswith(name + "_"))
+def _chain_names(model_path: str, conv_name: str) -> set[str]:
+    """The names onnxruntime may give a Conv once it fuses it: the node's name, its output's
+    and those of the BatchNormalization / Relu / Add / Clip nodes it feeds one by one (a
+    fused node is named after the last output it produces, with '_nchwc' for the NCHWc
+    layout)."""
+    import onnx
 
-    rows = [{"layer": r.name, "kernel": "x".join(map(str, r.kernel)),
-             "orig_ms": t(orig_nodes, r.name), "rect_ms": t(rect_nodes, r.name)}
-            for r in report.converted]
+    g = onnx.load(model_path, load_external_data=False).graph
+    node = next((n for n in g.node if n.name == conv_name), None)
+    if node is None:
+        return {conv_name}
+    names = {conv_name, node.output[0]}
+    out = node.output[0]
+    for _ in range(3):
+        users = [n for n in g.node if out in n.input]
+        if len(users) != 1 or users[0].op_type not in ("BatchNormalization", "Relu", "Add",
+                                                       "Clip"):
+            break
+        out = users[0].output[0]
+        names.add(out)
+    return names
+
+
+def layer_costs(report, src: str, dst: str, orig_nodes: dict, rect_nodes: dict) -> list[dict]:
+    """Per rectified layer: its time in the original (the Conv with whatever onnxruntime
+    fused into it) and in the rewrite (the DeformConv, plus the nodes mix+sample adds, named
+    after it), from the profiles' node names."""
+    def t(nodes, names, prefix=None):
+        return sum(v for k, v in nodes.items() if k in names or k.removesuffix("_nchwc") in
+                   names or (prefix is not None and k.startswith((prefix + "/", prefix + "_"))))
+
+    rows = []
+    for r in report.converted:
+        rows.append({"layer": r.name, "kernel": "x".join(map(str, r.kernel)),
+                     "formulation": r.formulation,
+                     "orig_ms": t(orig_nodes, _chain_names(src, r.name)),
+                     "rect_ms": t(rect_nodes, {r.name}, prefix=r.name)})
     return sorted(rows, key=lambda r: -(r["rect_ms"] - r["orig_ms"]))
 
 
@@ -206,9 +233,9 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
         }
         row["ratio"] = row["rect_ms"] / row["orig_ms"]
         if profile:
-            row["profile_orig"], orig_nodes = profile(str(src), feeds, threads, tmp)
-            row["profile_rect"], rect_nodes = profile(str(dst), feeds, threads, tmp)
-            row["layers"] = layer_costs(report, orig_nodes, rect_nodes)
+            row["profile_orig"], orig_nodes = profile_run(str(src), feeds, threads, tmp)
+            row["profile_rect"], rect_nodes = profile_run(str(dst), feeds, threads, tmp)
+            row["layers"] = layer_costs(report, str(src), str(dst), orig_nodes, rect_nodes)
         rows.append(row)
     return rows
 
@@ -256,12 +283,12 @@ def main() -> None:
                 continue
             print(f"\n{r['model']} {r['size']} {r['variant']}: by op type (ms), original "
                   f"{_top(r['profile_orig'])}; rewritten {_top(r['profile_rect'])}")
-            print("\n| layer | kernel | original ms | rewritten ms | ratio |")
-            print("|---|---|---|---|---|")
+            print("\n| layer | kernel | formulation | original ms | rewritten ms | ratio |")
+            print("|---|---|---|---|---|---|")
             for lay in r["layers"][:12]:
                 ratio = lay["rect_ms"] / lay["orig_ms"] if lay["orig_ms"] else float("nan")
-                print(f"| {lay['layer']} | {lay['kernel']} | {lay['orig_ms']:.1f} | "
-                      f"{lay['rect_ms']:.1f} | {ratio:.2f} |")
+                print(f"| {lay['layer']} | {lay['kernel']} | {lay['formulation']} | "
+                      f"{lay['orig_ms']:.1f} | {lay['rect_ms']:.1f} | {ratio:.2f} |")
 
 
 if __name__ == "__main__":
