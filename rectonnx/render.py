@@ -125,9 +125,9 @@ def look_at(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class PerspectiveView:
-    """A pinhole camera with square pixels, focal `f` (px), principal point at the image
-    centre, rotated by `R` (rows: its axes in the reference camera's frame)."""
+class _RotatedView:
+    """A virtual camera of `width` x `height` pixels, scale `f` (px), centred on the image
+    centre and rotated by `R` (rows: its axes in the reference camera's frame)."""
 
     R: np.ndarray
     f: float
@@ -141,6 +141,12 @@ class PerspectiveView:
     @property
     def axis(self) -> np.ndarray:
         return self.R[2]
+
+
+@dataclass(frozen=True)
+class PerspectiveView(_RotatedView):
+    """A pinhole camera with square pixels, focal `f` (px), principal point at the image
+    centre, rotated by `R`."""
 
     def unproject(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = (np.asarray(uv, dtype=np.float64) - self.centre) / self.f
@@ -157,22 +163,9 @@ class PerspectiveView:
 
 
 @dataclass(frozen=True)
-class CylindricalView:
+class CylindricalView(_RotatedView):
     """A cylindrical panorama: x linear in azimuth about the view's y axis (f px per radian),
     y linear in the tangent of elevation (f px per unit), rotated by `R` like a view."""
-
-    R: np.ndarray
-    f: float
-    width: int
-    height: int
-
-    @property
-    def centre(self) -> np.ndarray:
-        return np.array([(self.width - 1) / 2, (self.height - 1) / 2])
-
-    @property
-    def axis(self) -> np.ndarray:
-        return self.R[2]
 
     def unproject(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = (np.asarray(uv, dtype=np.float64) - self.centre) / self.f
