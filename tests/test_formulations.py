@@ -112,3 +112,45 @@ def test_convs_it_does_not_suit_keep_the_deformconv_form(cin, cout, pads, cam):
     rep = Report()
     rewrite(_onnx(_torch(cin, cout, (3, 3), (1, 1), pads, True)), cam, report=rep)
     assert {r.name: r.formulation for r in rep.converted}["head"] == "DeformConv"
+
+
+def test_mix_and_sample_inside_an_if_branch(cam):
+    """A Conv that suits mix+sample inside an If body (reading the outer tensor): its new
+    nodes and constants live in the branch, onnx's checker accepts the model, and both
+    branches equal the torch reference."""
+    net_then = _torch(*CASES["3x3"])
+    torch.manual_seed(5)
+    other = nn.Conv2d(16, 4, 3, padding=1).eval()
+
+    def branch(name, conv):
+        w = onnx.numpy_helper.from_array(conv.weight.detach().numpy(), f"{name}_w")
+        b = onnx.numpy_helper.from_array(conv.bias.detach().numpy(), f"{name}_b")
+        node = helper.make_node("Conv", ["r", f"{name}_w", f"{name}_b"], [f"{name}_out"],
+                                name=f"{name}_conv", pads=[1] * 4)
+        return helper.make_graph([node], name, [], [helper.make_tensor_value_info(
+            f"{name}_out", TensorProto.FLOAT, None)], [w, b])
+
+    stem = net_then[0]
+    nodes = [helper.make_node("Conv", ["x", "w0", "b0"], ["a"], name="stem", pads=[1] * 4),
+             helper.make_node("Relu", ["a"], ["r"], name="relu"),
+             helper.make_node("If", ["cond"], ["y"], name="branch",
+                              then_branch=branch("then", net_then[2]),
+                              else_branch=branch("else", other))]
+    inits = [onnx.numpy_helper.from_array(stem.weight.detach().numpy(), "w0"),
+             onnx.numpy_helper.from_array(stem.bias.detach().numpy(), "b0")]
+    g = helper.make_graph(nodes, "g", [
+        helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, H, W]),
+        helper.make_tensor_value_info("cond", TensorProto.BOOL, [])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], inits)
+    rep = Report()
+    out = rewrite(helper.make_model(g, opset_imports=[helper.make_opsetid("", 19)]), cam,
+                  report=rep)
+    assert {r.name: r.formulation for r in rep.converted} == {
+        "stem": "DeformConv", "then_conv": "mix+sample", "else_conv": "mix+sample"}
+    onnx.checker.check_model(out)
+    x = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(4))
+    for flag, conv in ((True, net_then[2]), (False, other)):
+        net = nn.Sequential(stem, nn.ReLU(), conv).eval()
+        ref = rectify_module(net, cam, input_size=(H, W))(x).detach().numpy()
+        got = run_ort(out, {"x": x.numpy(), "cond": np.array(flag)})[0]
+        assert relative_error(got, ref) < TOL, flag
