@@ -105,10 +105,14 @@ def test_mix_and_sample_equals_the_deformconv_form(cam, monkeypatch):
     assert relative_error(a, b) < 1e-5
 
 
-@pytest.mark.parametrize("cin,cout,pads", [(16, 16, (1, 1)), (16, 8, (1, 1)),
-                                           (16, 4, (0, 0))],
-                         ids=["as many outputs", "a half", "output smaller"])
-def test_convs_it_does_not_suit_keep_the_deformconv_form(cin, cout, pads, cam):
+@pytest.mark.parametrize("cin,cout,pads,limit", [(16, 16, (1, 1), None), (16, 8, (1, 1), None),
+                                                 (16, 4, (0, 0), None), (16, 4, (1, 1), 1000)],
+                         ids=["as many outputs", "a half", "output smaller",
+                              "mixed tensor too large"])
+def test_convs_it_does_not_suit_keep_the_deformconv_form(cin, cout, pads, limit, cam,
+                                                          monkeypatch):
+    if limit is not None:  # 9 taps x 4 outputs x 45 x 60 x 4 bytes = 389 kB > 1000 bytes
+        monkeypatch.setattr("rectonnx.emit.MIXED_MAX_BYTES", limit)
     rep = Report()
     rewrite(_onnx(_torch(cin, cout, (3, 3), (1, 1), pads, True)), cam, report=rep)
     assert {r.name: r.formulation for r in rep.converted}["head"] == "DeformConv"
