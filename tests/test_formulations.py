@@ -158,3 +158,23 @@ def test_mix_and_sample_inside_an_if_branch(cam):
         ref = rectify_module(net, cam, input_size=(H, W))(x).detach().numpy()
         got = run_ort(out, {"x": x.numpy(), "cond": np.array(flag)})[0]
         assert relative_error(got, ref) < TOL, flag
+
+
+def test_check_verifies_a_mix_and_sample_layer(tmp_path, capsys):
+    """`rectonnx check` on a rewrite with a mix+sample layer: its per-layer comparison runs
+    on that layer's 1x1 DeformConv (offset groups included) against numpy and torchvision,
+    and the whole check passes."""
+    import json
+
+    from rectonnx.cli import main
+
+    src, out = tmp_path / "m.onnx", tmp_path / "o.onnx"
+    onnx.save(_onnx(_torch(*CASES["3x3 dilated 2"]), batch=1), src)
+    calib = "models_fixture/woodscape_front_FV.json"
+    assert main(["rewrite", str(src), calib, str(out), "--input-size", f"{W}x{H}", "-q",
+                 "--stretch"]) == 0
+    assert main(["check", str(src), calib, str(out), "--json", "-q"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    layers = [i for i in res["items"] if i["name"] == "head" and "DeformConv" in i["what"]]
+    assert len(layers) == 2, res["items"]  # against numpy and against torchvision
+    assert all(i["ok"] and i["value"] <= 1e-4 for i in layers), layers
