@@ -75,24 +75,25 @@ def _up(text: str) -> tuple[float, float, float]:
     return v  # type: ignore[return-value]
 
 
-def _positive(text: str) -> float:
+def _finite(text: str, zero_ok: bool) -> float:
+    """A finite number > 0 (or >= 0 with `zero_ok`), for --scale and --min-offset."""
     try:
         v = float(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from e
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got '{text}'")
+    if not ((v >= 0 if zero_ok else v > 0) and v < float("inf")):
+        raise argparse.ArgumentTypeError(
+            f"must be a number >= 0, got '{text}'" if zero_ok else
+            f"must be a positive number, got '{text}'")
     return v
+
+
+def _positive(text: str) -> float:
+    return _finite(text, zero_ok=False)
 
 
 def _non_negative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from e
-    if not (v >= 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got '{text}'")
-    return v
+    return _finite(text, zero_ok=True)
 
 
 def _index(text: str) -> int:

@@ -40,11 +40,16 @@ def unique_name(base: str, taken: set[str]) -> str:
     return name
 
 
-def const_i64(graph: ir.Graph, data: list[int], taken: set[str], base: str) -> ir.Value:
+def const(graph: ir.Graph, data: np.ndarray, taken: set[str], base: str) -> ir.Value:
+    """`data` as an initializer of `graph`, under a fresh name from `base`."""
     name = unique_name(base, taken)
-    v = ir.Value(name=name, const_value=ir.tensor(np.array(data, dtype=np.int64), name=name))
+    v = ir.Value(name=name, const_value=ir.tensor(data, name=name))
     graph.register_initializer(v)
     return v
+
+
+def const_i64(graph: ir.Graph, data: list[int], taken: set[str], base: str) -> ir.Value:
+    return const(graph, np.array(data, dtype=np.int64), taken, base)
 
 
 def offsets_value(graph: ir.Graph, lo: LayerOffsets, name: str, taken: set[str]) -> ir.Value:
@@ -53,9 +58,7 @@ def offsets_value(graph: ir.Graph, lo: LayerOffsets, name: str, taken: set[str])
         v = ir.Value(name=name, const_value=ir.tensor(lo.coarse[None], name=name))
         graph.register_initializer(v)
         return v
-    cname = unique_name(f"{name}_coarse", taken)
-    coarse = ir.Value(name=cname, const_value=ir.tensor(lo.coarse[None], name=cname))
-    graph.register_initializer(coarse)
+    coarse = const(graph, lo.coarse[None], taken, f"{name}_coarse")
     sizes = const_i64(graph, [1, lo.coarse.shape[0], *lo.out_size], taken, f"{name}_size")
     node = ir.node("Resize", [coarse, None, None, sizes],
                    {"mode": "linear", "coordinate_transformation_mode": "align_corners"},
@@ -117,12 +120,6 @@ def replace_conv_mixed(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: W
     t = kh * kw
     base = conv.name or "conv"
 
-    def const(data: np.ndarray, what: str) -> ir.Value:
-        name = unique_name(f"{base}_{what}", taken)
-        v = ir.Value(name=name, const_value=ir.tensor(data, name=name))
-        graph.register_initializer(v)
-        return v
-
     def node(op, inputs, attrs, what):
         n = ir.node(op, inputs, attrs, name=unique_name(f"{base}/{what}", taken))
         n.outputs[0].name = unique_name(f"{base}_{what}", taken)
@@ -130,24 +127,26 @@ def replace_conv_mixed(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: W
 
     # tap-major weights: (kh, kw, O, C) -> (T * O, C, 1, 1), channel t * O + o
     tw = node("Transpose", [w], {"perm": [2, 3, 0, 1]}, "tap_weights_t")
-    tr = node("Reshape", [tw.outputs[0], const(np.array([t * o, c, 1, 1], np.int64),
-                                                "tap_weights_shape")], {}, "tap_weights")
+    tr = node("Reshape", [tw.outputs[0], const_i64(graph, [t * o, c, 1, 1], taken,
+                                                    f"{base}_tap_weights_shape")], {},
+              "tap_weights")
     mix = node("Conv", [x, tr.outputs[0]], {"kernel_shape": [1, 1]}, "taps")
     # summing weights (O, T * O, 1, 1): output o adds channel t * O + o of every tap
-    zeros = node("ConstantOfShape", [const(np.array([o, o], np.int64), "eye_shape")],
+    zeros = node("ConstantOfShape", [const_i64(graph, [o, o], taken, f"{base}_eye_shape")],
                  {"value": ir.tensor(np.zeros(1, np.float32))}, "eye_zeros")
     eye = node("EyeLike", [zeros.outputs[0]], {}, "eye")
-    tiled = node("Tile", [eye.outputs[0], const(np.array([1, t], np.int64), "eye_tiles")], {},
-                 "sum_weights_2d")
-    summing = node("Reshape", [tiled.outputs[0], const(np.array([o, t * o, 1, 1], np.int64),
-                                                       "sum_weights_shape")], {},
+    tiled = node("Tile", [eye.outputs[0], const_i64(graph, [1, t], taken, f"{base}_eye_tiles")],
+                 {}, "sum_weights_2d")
+    summing = node("Reshape", [tiled.outputs[0], const_i64(graph, [o, t * o, 1, 1], taken,
+                                                           f"{base}_sum_weights_shape")], {},
                    "sum_weights")
     # the 1x1 DeformConv samples at p + offset: add each tap's regular place
     ti, tj = np.meshgrid(np.arange(kh), np.arange(kw), indexing="ij")
     dh, dw = win.dilation
     shift = np.stack([ti.reshape(-1) * dh - win.pads[0], tj.reshape(-1) * dw - win.pads[1]],
                      axis=1).reshape(1, 2 * t, 1, 1).astype(np.float32)
-    moved = node("Add", [offsets, const(shift, "tap_places")], {}, "tap_offsets")
+    moved = node("Add", [offsets, const(graph, shift, taken, f"{base}_tap_places")], {},
+                 "tap_offsets")
     inputs = [mix.outputs[0], summing.outputs[0], moved.outputs[0]] + (
         [b] if b is not None else [])
     new = ir.node("DeformConv", inputs, {"kernel_shape": [1, 1], "offset_group": t},
@@ -164,11 +163,9 @@ def replace_conv(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: Window)
     """Swap `conv` for a DeformConv with the same weights, bias and attributes."""
     x, w = conv.inputs[0], conv.inputs[1]
     b = conv.inputs[2] if len(conv.inputs) > 2 else None
-    group = 1
-    if (a := conv.attributes.get("group")) is not None:
-        group = a.as_int()
     attrs = {"kernel_shape": list(win.kernel), "strides": list(win.stride),
-             "dilations": list(win.dilation), "pads": list(win.pads), "group": group,
+             "dilations": list(win.dilation), "pads": list(win.pads),
+             "group": conv.attributes.get_int("group", 1),
              "offset_group": 1}
     inputs = [x, w, offsets] + ([b] if b is not None else [])
     new = ir.node("DeformConv", inputs, attrs, name=conv.name, doc_string=(

@@ -128,11 +128,9 @@ def _explicit_dilated_same(node: ir.Node, shapes) -> None:
     node.attributes["auto_pad"] = ir.AttrString("auto_pad", "NOTSET")
 
 
-def _depthwise(node: ir.Node, wshape) -> bool:
+def _depthwise(group: int, wshape) -> bool:
     """One input channel per group, more than one group (a Conv on a 1-channel input is
     an ordinary Conv)."""
-    attr = node.attributes.get("group")
-    group = attr.as_int() if attr is not None else 1
     return group > 1 and wshape[1] == 1
 
 
@@ -248,7 +246,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         if x.dtype not in (ir.DataType.FLOAT, None):
             raise RectonnxError(f"Conv '{node.name}': input type {x.dtype} is not supported "
                                 "(float32 only)")
-        if not depthwise and _depthwise(node, wshape):
+        group = node.attributes.get_int("group", 1)
+        if not depthwise and _depthwise(group, wshape):
             entry.reason = "depthwise (kept: depthwise=False)"
             continue
         geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
@@ -275,9 +274,7 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         elif batch_dim != 1:
             off = expand_to_batch(home, node, off, chw, const_i64(
                 graph, [batch_dim], taken, "rectconv_batch"), taken)
-        attr = node.attributes.get("group")
-        if mixable(win, wshape, attr.as_int() if attr is not None else 1,
-                   spatial_shape(shapes, x), out_hw):
+        if mixable(win, wshape, group, spatial_shape(shapes, x), out_hw):
             replace_conv_mixed(home, node, off, win, wshape, taken)
             entry.formulation = "mix+sample"
         else:
