@@ -41,6 +41,16 @@ def randomize_batchnorm(module, seed: int = 0) -> None:
                 m.bias.copy_(torch.rand(n, generator=g) - 0.5)
 
 
+def auto_pads(auto: str, k: int, s: int, d: int, n: int) -> tuple[int, int]:
+    """The tests' own reading of the ONNX spec's auto_pad rule, per axis: (before, after)."""
+    if auto == "VALID":
+        return 0, 0
+    out = -(-n // s)
+    total = max(0, (out - 1) * s + d * (k - 1) + 1 - n)
+    return (total // 2, total - total // 2) if auto == "SAME_UPPER" else \
+        (total - total // 2, total // 2)
+
+
 def run_ort(model, feeds: dict) -> list[np.ndarray]:
     """Run an ONNX model (proto or path) on onnxruntime's CPU provider."""
     import onnxruntime as ort

@@ -9,6 +9,7 @@ same weights, within 1e-4 of the output's scale.
 
 from __future__ import annotations
 
+import io
 import json
 import warnings
 
@@ -24,7 +25,7 @@ from rectonnx.prepare import prepare
 from rectonnx.reference import rectify_module
 from rectonnx.rewrite import calibration_hash
 
-from .conftest import relative_error, run_ort
+from .conftest import auto_pads, relative_error, run_ort
 
 TOL = 1e-4
 H, W = 37, 50
@@ -56,14 +57,14 @@ def _conv(cin, cout, k, groups=1, bias=True, seed=0):
     return nn.Conv2d(cin, cout, k, groups=groups, bias=bias)
 
 
-def _same_pads(auto, k, s, d, n):
-    """The ONNX spec's auto_pad, written out here (per axis: before, after)."""
-    if auto == "VALID":
-        return 0, 0
-    out = -(-n // s)
-    total = max(0, (out - 1) * s + d * (k - 1) + 1 - n)
-    return (total // 2, total - total // 2) if auto == "SAME_UPPER" else \
-        (total - total // 2, total // 2)
+def _legacy_export(net: nn.Module, opset: int = 17, **kw) -> onnx.ModelProto:
+    """`net` through the legacy (TorchScript) exporter at H x W, input named 'x'."""
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(net, (torch.rand(1, 3, H, W),), buf, dynamo=False,
+                          opset_version=opset, input_names=["x"], **kw)
+    return onnx.load_from_string(buf.getvalue())
 
 
 FORMS = [  # kernel, stride, dilation, pads or auto_pad, groups, bias
@@ -88,8 +89,8 @@ def test_every_conv_form_matches_torch(cam, kernel, stride, dil, pads, groups, b
              "group": groups}
     if isinstance(pads, str):
         attrs["auto_pad"] = pads
-        py = _same_pads(pads, kernel[0], stride[0], dil[0], h1)
-        px = _same_pads(pads, kernel[1], stride[1], dil[1], w1)
+        py = auto_pads(pads, kernel[0], stride[0], dil[0], h1)
+        px = auto_pads(pads, kernel[1], stride[1], dil[1], w1)
         tlbr = (py[0], px[0], py[1], px[1])
     else:
         attrs["pads"] = list(pads)
@@ -316,13 +317,7 @@ def test_group_norm_through_reshapes_keeps_the_map(cam):
     with torch.no_grad():
         net[1].weight.uniform_(0.5, 1.5)
         net[1].bias.uniform_(-0.5, 0.5)
-    import io
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(net, (torch.rand(1, 3, H, W),), buf, dynamo=False, opset_version=17,
-                          input_names=["x"])
-    proto = onnx.load_from_string(buf.getvalue())
+    proto = _legacy_export(net)
     assert "InstanceNormalization" in [n.op_type for n in proto.graph.node]
     report = Report()
     model = rewrite(proto, cam, report=report)
@@ -358,15 +353,9 @@ def test_external_data_is_loaded_and_the_output_is_self_contained(cam, tmp_path)
 def test_constants_computed_in_graph_are_folded(cam):
     """The legacy exporter computes ZeroPad2d's pads with a chain of ops on constants; the
     pass folds them so the trace reads the Pad's pads, and the dead chain is gone."""
-    import io
     torch.manual_seed(0)
     net = nn.Sequential(nn.ZeroPad2d((2, 0, 1, 3)), nn.Conv2d(3, 4, 3)).eval()
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(net, (torch.rand(1, 3, H, W),), buf, dynamo=False, opset_version=17,
-                          input_names=["x"])
-    proto = onnx.load_from_string(buf.getvalue())
+    proto = _legacy_export(net)
     pad = next(n for n in proto.graph.node if n.op_type == "Pad")
     producers = {o: n.op_type for n in proto.graph.node for o in n.output}
     assert producers.get(pad.input[1]) not in (None, "Constant")  # computed in-graph
@@ -385,16 +374,10 @@ def test_old_opset_is_upgraded_and_dynamic_batch_stays_dynamic(cam):
     """An opset-11 export (Resize and Pad in their old forms) with a dynamic batch: the
     output is at opset >= 19, keeps the dynamic batch, and at batch 3 equals the torch
     reference."""
-    import io
     torch.manual_seed(0)
     net = nn.Sequential(nn.Conv2d(3, 4, 3, stride=2), nn.Upsample(scale_factor=2.0),
                         nn.ReflectionPad2d((1, 0, 0, 1)), nn.Conv2d(4, 2, 3)).eval()
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(net, (torch.rand(1, 3, H, W),), buf, dynamo=False, opset_version=11,
-                          input_names=["x"], dynamic_axes={"x": {0: "n"}})
-    model = rewrite(onnx.load_from_string(buf.getvalue()), cam)
+    model = rewrite(_legacy_export(net, opset=11, dynamic_axes={"x": {0: "n"}}), cam)
     assert next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx")) >= 19
     assert model.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "n"
     x = torch.rand(3, 3, H, W, generator=torch.Generator().manual_seed(5))
@@ -475,14 +458,8 @@ def test_cropped_and_resized_camera(woodscape):
     torch.manual_seed(0)
     net = nn.Sequential(nn.Conv2d(3, 4, 5, stride=2, padding=2), nn.ReLU(),
                         nn.Conv2d(4, 2, 3, padding=1)).eval()
-    import io
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(net, (torch.rand(1, 3, H, W),), buf, dynamo=False, opset_version=17,
-                          input_names=["x"])
     crop = woodscape.cropped(0, 200, 700, 500)  # the left part: strong distortion
-    model = rewrite(onnx.load_from_string(buf.getvalue()), crop, input_size=(H, W))
+    model = rewrite(_legacy_export(net), crop, input_size=(H, W))
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["rectonnx.calibration_sha256"] == calibration_hash(crop.resized(W, H))
     ours = run_ort(model, {"x": _x()})[0]

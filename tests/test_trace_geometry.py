@@ -24,6 +24,8 @@ from onnx.reference import ReferenceEvaluator
 from rectonnx.prepare import infer_shapes
 from rectonnx.trace import SpatialMap, trace
 
+from .conftest import auto_pads
+
 H, W = 23, 29
 
 
@@ -105,16 +107,6 @@ def _interior(n_out, n_in, k, s, d, p0):
     return (start >= 0) & (start + d * (k - 1) <= n_in - 1)
 
 
-def _resolve_pads(auto, k, s, d, n):
-    """The test's own reading of the ONNX auto_pad rule (per axis)."""
-    if auto == "VALID":
-        return 0, 0
-    out = -(-n // s)
-    total = max(0, (out - 1) * s + d * (k - 1) + 1 - n)
-    return (total // 2, total - total // 2) if auto == "SAME_UPPER" else \
-        (total - total // 2, total // 2)
-
-
 CONV_CASES = [  # kernel, stride, dilation, pads (y0, x0, y1, x1) or auto_pad, group
     ((3, 3), (1, 1), (1, 1), (1, 1, 1, 1), 1),
     ((5, 2), (2, 3), (1, 2), (0, 3, 2, 1), 1),
@@ -134,8 +126,8 @@ def test_conv_and_pool_windows_sit_at_their_centres(kernel, stride, dil, pads, g
     attrs = {"kernel_shape": list(kernel), "strides": list(stride), "dilations": list(dil)}
     if isinstance(pads, str):
         attrs["auto_pad"] = pads
-        py = _resolve_pads(pads, kernel[0], stride[0], dil[0], H)
-        px = _resolve_pads(pads, kernel[1], stride[1], dil[1], W)
+        py = auto_pads(pads, kernel[0], stride[0], dil[0], H)
+        px = auto_pads(pads, kernel[1], stride[1], dil[1], W)
         p = (py[0], px[0])
     else:
         attrs["pads"] = list(pads)
