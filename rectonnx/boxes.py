@@ -111,6 +111,21 @@ def enclosing_box(polygon: np.ndarray) -> np.ndarray:
     return np.concatenate([p.min(axis=0), p.max(axis=0)])
 
 
+def polygon_mask(polygon: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(height, width) bool: the pixels whose centre lies inside `polygon` ((K, 2) image
+    points, x then y; even-odd rule), e.g. a box outline from `box_polygon` drawn as a
+    region of the fisheye image."""
+    x, y = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    inside = np.zeros((height, width), bool)
+    poly = np.asarray(polygon, dtype=np.float64)
+    for (x0, y0), (x1, y1) in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < xc)
+    return inside
+
+
 def boxes_to_image(camera: Camera, boxes: np.ndarray, orientation: str = "up",
                    scale: float = 1.0, n: int = 16) -> tuple[list[np.ndarray], np.ndarray]:
     """Boxes (N, 4) as (cx, cy, w, h) — centre in image pixels, size in rectified pixels —

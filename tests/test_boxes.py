@@ -37,16 +37,17 @@ def _pixel_scale(cam, uv):
     return (rows + cols) / 2, c
 
 
-def _mask(poly, w, h):
-    """Pixels whose centre lies inside the polygon (even-odd rule)."""
-    x, y = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    inside = np.zeros((h, w), bool)
-    for (x0, y0), (x1, y1) in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-        crosses = (y0 > y) != (y1 > y)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-        inside ^= crosses & (x < xc)
-    return inside
+def test_polygon_mask_fills_exactly_the_pixel_centres_inside():
+    """An axis-aligned rectangle between pixel centres covers a known block; a right
+    triangle covers the pixels below its diagonal; winding order does not matter."""
+    square = np.array([[1.5, 2.5], [5.5, 2.5], [5.5, 4.5], [1.5, 4.5]])
+    want = np.zeros((8, 9), bool)
+    want[3:5, 2:6] = True
+    np.testing.assert_array_equal(B.polygon_mask(square, 9, 8), want)
+    np.testing.assert_array_equal(B.polygon_mask(square[::-1], 9, 8), want)
+    tri = np.array([[-0.5, -0.5], [6.5, -0.5], [-0.5, 6.5]])  # x + y < 6
+    x, y = np.meshgrid(np.arange(7), np.arange(7))
+    np.testing.assert_array_equal(B.polygon_mask(tri, 7, 7), x + y < 6)
 
 
 @pytest.mark.parametrize("centre", CENTRES)
@@ -66,7 +67,7 @@ def test_box_maps_onto_the_fisheye_outline_of_the_same_world_rectangle(cam, cent
     world = R.World(R.WaveField(np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
                                 np.zeros(3)), [card])
     seen = R.render(world, cam, supersample=1).labels == 1
-    drawn = _mask(B.box_polygon(cam, centre, (w, h), n=64), cam.width, cam.height)
+    drawn = B.polygon_mask(B.box_polygon(cam, centre, (w, h), n=64), cam.width, cam.height)
     assert seen.sum() > 200
     assert (seen != drawn).sum() <= 2, (seen != drawn).sum()  # pixel centres on the edge
 

@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rectonnx.cameras import load_camera  # noqa: E402
+from tests.test_cameras import angle, fibonacci_sphere  # noqa: E402  (the tests' own measures)
 
 CALIB = ROOT.parent / "shared" / "calib"
 
@@ -48,18 +49,6 @@ def median_time(fn, runs: int) -> tuple[float, object]:
         out = fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), out
-
-
-def fibonacci_sphere(n: int) -> np.ndarray:
-    i = np.arange(n) + 0.5
-    z = 1 - 2 * i / n
-    phi = np.pi * (1 + 5 ** 0.5) * i
-    s = np.sqrt(1 - z * z)
-    return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
-
-
-def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
 
 
 def table(rows: list[tuple[str, ...]]) -> None:

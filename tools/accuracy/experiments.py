@@ -271,23 +271,11 @@ PPOCR_BACKBONE = r"^p2o\.Conv\.([0-9]|[12][0-9]|3[01])$"
 DB_THRESH, DB_BOX_THRESH, DB_SHRINK = 0.3, 0.5, 0.4  # rapidocr's det settings / DB's shrink
 
 
-def polygon_mask(poly: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Pixels whose centre lies inside the polygon (even-odd rule)."""
-    x, y = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-    inside = np.zeros((height, width), bool)
-    for (x0, y0), (x1, y1) in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-        crosses = (y0 > y) != (y1 > y)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-        inside ^= crosses & (x < xc)
-    return inside
-
-
 def text_truth(world, cam) -> list[dict]:
     """Every word's region in the fisheye image: its full box and DB's shrunk box (offset
     inwards by A (1 - r^2) / L on the word's own plane, r = 0.4), and whether it is wholly
     in view (words cut by the image border are ignored: neither hits nor misses)."""
-    from rectonnx.boxes import rectangle
+    from rectonnx.boxes import polygon_mask, rectangle
 
     out = []
     for s in world.sprites:
