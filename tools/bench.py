@@ -26,6 +26,7 @@ import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
@@ -164,12 +165,12 @@ def layer_costs(report, src: str, dst: str, orig_nodes: dict, rect_nodes: dict) 
     return sorted(rows, key=lambda r: -(r["rect_ms"] - r["orig_ms"]))
 
 
-VARIANTS = {  # name: rewrite() keyword arguments
-    "default": {},
-    "conv-only": {"ops": "conv"},
-    "no-depthwise": {"depthwise": False},
-    "conv-only,no-depthwise": {"ops": "conv", "depthwise": False},
-    "deformconv-only": {},  # every rectified Conv a plain DeformConv (no mix+sample)
+VARIANTS = {  # name: rewrite() keyword arguments, and emit.MIXED_MAX_RATIO to use (None: as is)
+    "default": ({}, None),
+    "conv-only": ({"ops": "conv"}, None),
+    "no-depthwise": ({"depthwise": False}, None),
+    "conv-only,no-depthwise": ({"ops": "conv", "depthwise": False}, None),
+    "deformconv-only": ({}, 0.0),  # every rectified Conv a plain DeformConv (no mix+sample)
 }
 
 
@@ -191,15 +192,12 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     built = []
     for v in variants:
         report = rectonnx.Report()
-        saved = emit.MIXED_MAX_RATIO
-        emit.MIXED_MAX_RATIO = 0.0 if v == "deformconv-only" else saved
-        try:
+        kwargs, ratio = VARIANTS[v]
+        with mock.patch.object(emit, "MIXED_MAX_RATIO",
+                               emit.MIXED_MAX_RATIO if ratio is None else ratio):
             t0 = time.perf_counter()
-            model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
-                                     **VARIANTS[v])
+            model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report, **kwargs)
             t_rewrite = time.perf_counter() - t0
-        finally:
-            emit.MIXED_MAX_RATIO = saved
         dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
         onnx.save(model, str(dst))
         built.append((v, dst, report, t_rewrite))

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import onnxruntime as ort
@@ -110,6 +111,7 @@ def pass_formulations(runs: int) -> None:
     the Conv, 2 threads."""
     import rectonnx
     import rectonnx.emit as emit
+    from rectonnx.trace import Window
 
     cam0 = rectonnx.load_camera(Path(__file__).resolve().parents[1] / "models_fixture"
                                 / "woodscape_front_FV.json")
@@ -125,13 +127,10 @@ def pass_formulations(runs: int) -> None:
             [numpy_helper.from_array(wt, "W")])
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
         models = {"Conv": model}
-        saved = emit.MIXED_MAX_RATIO
-        try:
-            for name, ratio in (("DeformConv", 0.0), ("mix+sample", float("inf"))):
-                emit.MIXED_MAX_RATIO = ratio
+        for name, ratio in (("DeformConv", 0.0), ("mix+sample", float("inf"))):
+            with mock.patch.object(emit, "MIXED_MAX_RATIO", ratio), \
+                    mock.patch.object(emit, "MIXED_MAX_BYTES", float("inf")):
                 models[name] = rectonnx.rewrite(model, cam0.resized(w, h))
-        finally:
-            emit.MIXED_MAX_RATIO = saved
         so = ort.SessionOptions()
         so.intra_op_num_threads, so.inter_op_num_threads, so.log_severity_level = 2, 1, 3
         sess = {n: ort.InferenceSession(m.SerializeToString(), so,
@@ -148,7 +147,9 @@ def pass_formulations(runs: int) -> None:
         med = {n: 1e3 * float(np.median(v)) for n, v in times.items()}
         diff = np.abs(outs["mix+sample"] - outs["DeformConv"]).max() / np.abs(
             outs["DeformConv"]).max()
-        choice = "mix+sample" if o <= c * saved else "DeformConv"
+        choice = "mix+sample" if emit.mixable(
+            Window((k, k), (1, 1), (d, d), (pad,) * 4), (o, c, k, k), 1, (h, w), (h, w)) \
+            else "DeformConv"
         print(f"pass: C{c} O{o} k{k} d{d} {h}x{w}: " + "  ".join(
             f"{n} {med[n]:.1f} ms ({med[n] / med['Conv']:.2f}x)" for n in sess)
             + f"  |mix-DeformConv| {diff:.1e}  (the pass picks {choice})")
