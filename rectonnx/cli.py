@@ -196,7 +196,7 @@ def _camera(args: argparse.Namespace, warn: bool = True) -> Camera:
     cam = load_camera(args.calib, camera=args.camera)
     up = getattr(args, "up", None)
     if up is not None:
-        cam = cam.with_up(np.asarray(up) / np.linalg.norm(up))
+        cam = cam.with_up(np.asarray(up))  # Camera normalises it
     crop = getattr(args, "crop", None)
     if crop is not None:
         check_crop(cam, crop)
