@@ -32,15 +32,6 @@ from tools.accuracy import run as A  # noqa: E402
 NAME = {"conv": "rectconv_up"}
 
 
-def feature_placement(path, tensor: str, height: int, width: int):
-    """tools/accuracy/models.feature_placement on the current prepare API (main's copy still
-    calls the proto-based fix_input, which the graph pass replaced)."""
-    from rectonnx.prepare import prepare
-    from rectonnx.trace import trace
-
-    p = prepare(str(path), height, width)
-    m = trace(p.model.graph, p.shapes, p.image)[tensor]
-    return m.y.scale, m.y.shift, m.x.scale, m.x.shift
 VARIANTS = {"fcn": ("conv", "conv,pool"),
             "ppocr": ("conv", "conv,convtranspose@push", "conv,convtranspose@pull",
                       "conv,resize", "conv,convtranspose,resize@push",
@@ -81,7 +72,6 @@ def main() -> None:
         return out, net
 
     X.build_methods = methods
-    X.models.feature_placement = feature_placement
     res = X.run_fidelity(geo, list(range(args.seeds)), "fcn" if args.model == "fcn" else "text",
                          log=lambda s: print(s, flush=True))["results"]["fidelity"]
     print(f"\n{title} at {cam.width}x{cam.height}, {args.seeds} seeds; r (higher is better) "
