@@ -6,18 +6,44 @@ so that each kernel sees a locally rectified patch.
 
 The API mirrors the command line: `rewrite` (rectonnx rewrite), `check` (rectonnx check),
 `inspect_model` (rectonnx info), `kernel_figure` (rectonnx show), `load_camera`, and
-`save_model` (the atomic writer rewrite uses).
+`save_model` (the atomic writer rewrite uses). Each name is imported on first use, so that
+`import rectonnx` (and `rectonnx --version`) stays fast.
 """
 
-__version__ = "0.1.0"
+from __future__ import annotations
 
-from .cameras import Camera, load_camera  # noqa: E402
-from .errors import RectonnxError  # noqa: E402
-from .figures import kernel_figure  # noqa: E402
-from .files import save_model  # noqa: E402
-from .plan import camera_coverage, inspect_model  # noqa: E402
-from .rewrite import Report, rewrite  # noqa: E402
-from .verify import CheckResult, check  # noqa: E402
+import importlib
+from typing import Any
 
-__all__ = ["Camera", "CheckResult", "RectonnxError", "Report", "__version__", "camera_coverage",
-           "check", "inspect_model", "kernel_figure", "load_camera", "rewrite", "save_model"]
+from .version import __version__
+
+_API = {
+    "Camera": "rectonnx.cameras",
+    "load_camera": "rectonnx.cameras",
+    "RectonnxError": "rectonnx.errors",
+    "kernel_figure": "rectonnx.cli.figures",
+    "save_model": "rectonnx.files",
+    "camera_coverage": "rectonnx.cameras.coverage",
+    "inspect_model": "rectonnx.inspection",
+    "Report": "rectonnx.rewriter",
+    "rewrite": "rectonnx.rewriter",
+    "Settings": "rectonnx.settings",
+    "CheckResult": "rectonnx.verify",
+    "check": "rectonnx.verify",
+}
+
+__all__ = ["Camera", "CheckResult", "RectonnxError", "Report", "Settings", "__version__",
+           "camera_coverage", "check", "inspect_model", "kernel_figure", "load_camera",
+           "rewrite", "save_model"]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _API:
+        raise AttributeError(f"module 'rectonnx' has no attribute '{name}'")
+    value = getattr(importlib.import_module(_API[name]), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

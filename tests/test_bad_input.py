@@ -184,7 +184,7 @@ def test_bad_calibration_api(row, tmp_path):
     with pytest.raises(rectonnx.RectonnxError, match=needle.replace("(", r"\(")
                        .replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):
         cam = rectonnx.load_camera(calib)
-        from rectonnx.plan import check_camera
+        from rectonnx.cameras.coverage import check_camera
 
         check_camera(cam, str(calib))
 

@@ -13,8 +13,9 @@ import pytest
 from onnx import numpy_helper
 
 import rectonnx
-from rectonnx.cli import build_parser, main
-from rectonnx.figures import decode_png, figure_size, footprints
+from rectonnx.cli import main
+from rectonnx.cli.figures import decode_png, figure_size, footprints
+from rectonnx.cli.parser import build_parser
 
 from .conftest import FIXTURES, WOODSCAPE, run_ort
 
@@ -213,7 +214,7 @@ def test_show_footprints_bend_with_the_lens(woodscape):
 def test_show_over_a_user_image(tmp_path, capsys):
     """--image: the picture is drawn over the user's PNG (resized to the panel); an image
     of another aspect ratio is refused."""
-    from rectonnx.figures import encode_png
+    from rectonnx.cli.figures import encode_png
 
     pic = np.zeros((483, 640, 3), np.uint8)
     pic[..., 1] = 255  # all green: any green pixel in the panel comes from the image

@@ -101,7 +101,7 @@ def test_progress_only_on_a_terminal(monkeypatch):
     import argparse
     import sys
 
-    from rectonnx.cli import Progress
+    from rectonnx.cli.commands import Progress
 
     args = argparse.Namespace(verbosity=1)
     tty = _TTY()

@@ -81,7 +81,7 @@ def test_readme_picture_is_what_its_command_makes(clone):
     r = subprocess.run([sys.executable, "-m", "rectonnx", *cmd.split()[1:]], cwd=clone,
                        env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True)
     assert r.returncode == 0
-    from rectonnx.figures import decode_png
+    from rectonnx.cli.figures import decode_png
 
     made = decode_png((clone / "docs" / "kernels_woodscape.png").read_bytes())
     committed = decode_png((ROOT / "docs" / "kernels_woodscape.png").read_bytes())

@@ -21,9 +21,9 @@ from onnx import TensorProto, helper
 from torch import nn
 
 from rectonnx import RectonnxError, Report, __version__, rewrite
-from rectonnx.prepare import prepare
+from rectonnx.graph.prepare import prepare
 from rectonnx.reference import rectify_module
-from rectonnx.rewrite import calibration_hash
+from rectonnx.rewriter.provenance import calibration_hash
 
 from .conftest import auto_pads, relative_error, run_ort
 

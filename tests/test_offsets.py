@@ -10,14 +10,14 @@ import pytest
 from rectonnx import load_camera
 from rectonnx.cameras import Camera
 from rectonnx.cameras.radial import RadialLens
-from rectonnx.offsets import (
-    AxisMap,
+from rectonnx.geometry.kernels import (
     ConvGeometry,
     field_at,
     layer_offsets,
     sample_points,
     upsample_align_corners,
 )
+from rectonnx.geometry.maps import AxisMap
 
 from .conftest import CALIB, WOODSCAPE
 

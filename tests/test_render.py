@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from rectonnx import render as R
+from tools.accuracy import render as R
 
 UP = np.array([0.0, -1.0, 0.0])
 

@@ -30,21 +30,14 @@ from onnx import helper as oh
 from torch import nn
 
 from rectonnx import RectonnxError, Report, load_camera, rewrite
-from rectonnx.prepare import infer_shapes
+from rectonnx.geometry.sampling import TransposeSampling, pool_sampling, upsample_sampling
+from rectonnx.geometry.windows import pool_output_size, resize_axis, resize_source
+from rectonnx.graph.emit_ops import Builder, emit_transpose, emit_window
+from rectonnx.graph.prepare import infer_shapes
 from rectonnx.reference import rectify_module
-from rectonnx.reference_ops import RectWindow2d
-from rectonnx.spatial_ops import (
-    Builder,
-    TransposeSampling,
-    emit_transpose,
-    emit_window,
-    parse_ops,
-    pool_output_size,
-    pool_sampling,
-    resize_plan,
-    upsample_sampling,
-)
-from rectonnx.trace import resize_axis, resize_source
+from rectonnx.reference.ops import RectWindow2d
+from rectonnx.rewriter.lower import resize_plan
+from rectonnx.settings import parse_ops
 
 from .conftest import WOODSCAPE, relative_error, run_ort
 

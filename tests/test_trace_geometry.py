@@ -21,8 +21,9 @@ import pytest
 from onnx import TensorProto, helper
 from onnx.reference import ReferenceEvaluator
 
-from rectonnx.prepare import infer_shapes
-from rectonnx.trace import SpatialMap, trace
+from rectonnx.geometry.maps import SpatialMap
+from rectonnx.graph.prepare import infer_shapes
+from rectonnx.graph.trace import trace
 
 from .conftest import auto_pads
 

@@ -181,7 +181,7 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     import onnx
 
     import rectonnx
-    import rectonnx.emit as emit
+    import rectonnx.graph.emit as emit
 
     src = tmp / f"{name}_{h}x{w}.onnx"
     if name == "ppocr":

@@ -110,8 +110,8 @@ def pass_formulations(runs: int) -> None:
     size) as a DeformConv and as "mix+sample" (rectonnx.emit), timed interleaved against
     the Conv, 2 threads."""
     import rectonnx
-    import rectonnx.emit as emit
-    from rectonnx.trace import Window
+    import rectonnx.graph.emit as emit
+    from rectonnx.graph.nodes import Window
 
     cam0 = rectonnx.load_camera(Path(__file__).resolve().parents[1] / "models_fixture"
                                 / "woodscape_front_FV.json")

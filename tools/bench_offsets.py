@@ -22,9 +22,11 @@ import torch
 import torchvision
 
 import rectonnx
-from rectonnx.offsets import POLE_MARGIN_DEG, ConvGeometry, field_at, layer_offsets
-from rectonnx.prepare import fix_input, infer_shapes, load_model, upgrade_opset
-from rectonnx.trace import SpatialMap, trace, window
+from rectonnx.geometry.kernels import POLE_MARGIN_DEG, ConvGeometry, field_at, layer_offsets
+from rectonnx.geometry.maps import SpatialMap
+from rectonnx.graph.nodes import window
+from rectonnx.graph.prepare import fix_input, infer_shapes, load_model, upgrade_opset
+from rectonnx.graph.trace import trace
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CALIB = ROOT.parent / "shared" / "calib" / "woodscape" / "front_FV.json"
@@ -105,7 +107,7 @@ def main() -> None:
             ho, wo = g.out_size
             exact, valid = field_at(cam_n, g, np.arange(ho), np.arange(wo))
             diff = np.abs(lo.dense() - exact).max(axis=0)
-            from rectonnx.offsets import _centres
+            from rectonnx.geometry.kernels import _centres
 
             rays, _ = cam_n.unproject(_centres(g, np.arange(ho), np.arange(wo))[2])
             far = np.abs(rays @ cam_n.up) < np.cos(np.radians(POLE_MARGIN_DEG))

@@ -28,9 +28,10 @@ from onnx import TensorProto as TP
 from onnx import helper as oh
 
 from rectonnx import load_camera
-from rectonnx.prepare import image_input, infer_shapes
-from rectonnx.spatial_ops import OpReport, rewrite_spatial_ops
-from rectonnx.trace import trace
+from rectonnx.geometry.sampling import rewrite_spatial_ops
+from rectonnx.graph.prepare import image_input, infer_shapes
+from rectonnx.graph.trace import trace
+from rectonnx.rewriter.report import OpReport
 
 ROOT = Path(__file__).resolve().parents[1]
 CALIB = ROOT.parent / "shared" / "calib" / "woodscape" / "front_FV.json"

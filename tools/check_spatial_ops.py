@@ -30,9 +30,9 @@ def main() -> None:
     import torch
     from onnx import helper as oh
 
-    import rectonnx.spatial_ops as so
+    import rectonnx.geometry.sampling as so
     from rectonnx import load_camera, rewrite
-    from rectonnx.prepare import infer_shapes
+    from rectonnx.graph.prepare import infer_shapes
     from rectonnx.reference import rectify_module
     from tests import test_spatial_ops as T
     from tests.conftest import WOODSCAPE, relative_error, run_ort

@@ -48,7 +48,7 @@ import onnx
 import onnxruntime as ort
 from PIL import Image, ImageDraw, ImageFont
 
-import rectonnx.spatial_ops as spatial_ops
+import rectonnx.geometry.sampling as spatial_ops
 from rectonnx import Report, load_camera, rewrite
 
 ROOT = Path(__file__).resolve().parents[1]

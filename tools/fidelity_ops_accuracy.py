@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import rectonnx.spatial_ops as spatial_ops  # noqa: E402
+import rectonnx.geometry.sampling as spatial_ops  # noqa: E402
 from rectonnx import load_camera  # noqa: E402
 from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import methods as M  # noqa: E402

@@ -41,9 +41,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import rectonnx  # noqa: E402
+from rectonnx.cameras.coverage import check_camera  # noqa: E402
 from rectonnx.errors import RectonnxError  # noqa: E402
-from rectonnx.offsets import sample_points  # noqa: E402
-from rectonnx.plan import check_camera  # noqa: E402
+from rectonnx.geometry.kernels import sample_points  # noqa: E402
 
 FIXTURE_MODEL = ROOT / "models_fixture" / "tiny_fcn.onnx"
 FIXTURE_CALIB = ROOT / "models_fixture" / "woodscape_front_FV.json"

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rectonnx import load_camera  # noqa: E402
-from tests import random_cnn  # noqa: E402
+from tests.support import random_cnn  # noqa: E402
 
 CALIB = ROOT.parent / "shared" / "calib" / "woodscape" / "front_FV.json"
 

@@ -21,9 +21,9 @@ import numpy as np
 import onnx
 
 import rectonnx
-from rectonnx import render as R
 from tools.accuracy import methods as M
 from tools.accuracy import metrics, models, worlds
+from tools.accuracy import render as R
 from tools.accuracy.train_glyphs import glyph_input
 
 DEG = np.pi / 180
@@ -67,7 +67,7 @@ def kernel_step(geo: Geometry, every: int = 3) -> dict[str, float]:
     """Median angle between neighbouring taps of RectConv's first-layer kernels, relative
     to one pixel of the reference views (1 / central focal), per band: below 1, RectConv
     sees that band at a finer scale than the perspective reference."""
-    from rectonnx.offsets import sample_points
+    from rectonnx.geometry.kernels import sample_points
 
     cam = geo.cam
     uv = cam.pixel_grid()[::every, ::every]
@@ -275,7 +275,7 @@ def text_truth(world, cam) -> list[dict]:
     """Every word's region in the fisheye image: its full box and DB's shrunk box (offset
     inwards by A (1 - r^2) / L on the word's own plane, r = 0.4), and whether it is wholly
     in view (words cut by the image border are ignored: neither hits nor misses)."""
-    from rectonnx.boxes import polygon_mask, rectangle
+    from rectonnx.geometry.frames import polygon_mask, rectangle
 
     out = []
     for s in world.sprites:

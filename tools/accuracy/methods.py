@@ -28,8 +28,8 @@ import onnx
 import onnxruntime as ort
 
 import rectonnx
-from rectonnx.render import Tiling, render
 from tools.accuracy.models import upsample_to
+from tools.accuracy.render import Tiling, render
 
 
 @dataclass(frozen=True)

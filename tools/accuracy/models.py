@@ -148,7 +148,7 @@ def upsample_to(feat: np.ndarray, place, height: int, width: int) -> np.ndarray:
     """Features (N, C, h, w) whose pixel (i, j) sits at image (sy i + ty, sx j + tx),
     bilinearly interpolated at every input pixel: (N, C, height, width)."""
     sy, ty, sx, tx = place
-    from rectonnx.render import bilinear
+    from tools.accuracy.render import bilinear
 
     y = (np.arange(height) - ty) / sy
     x = (np.arange(width) - tx) / sx

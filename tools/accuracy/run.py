@@ -23,9 +23,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from rectonnx import load_camera  # noqa: E402
-from rectonnx.render import central_focal  # noqa: E402
 from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import figures, report, worlds  # noqa: E402
+from tools.accuracy.render import central_focal  # noqa: E402
 
 CALIB = ROOT.parent / "shared" / "calib"
 CAMERAS = {  # key: (title, file, camera index)

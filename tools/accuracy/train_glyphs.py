@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from rectonnx.render import (  # noqa: E402
+from tools.accuracy.render import (  # noqa: E402
     PerspectiveView,
     World,
     look_at,

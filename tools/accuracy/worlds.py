@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from rectonnx.render import Sprite, World, central_focal, random_field, scatter, upright_axes
+from tools.accuracy.render import Sprite, World, central_focal, random_field, scatter, upright_axes
 
 FONT_DIR = Path("/usr/share/fonts/truetype/dejavu")
 GLYPH_FONTS = ("DejaVuSans.ttf", "DejaVuSans-Bold.ttf", "DejaVuSerif.ttf",

@@ -14,7 +14,7 @@ import numpy as np
 import onnx
 from onnx import checker, helper
 
-from .errors import RectonnxError
+from ..errors import RectonnxError
 
 _TYPED_FIELDS = ("float_data", "int32_data", "int64_data", "double_data", "uint64_data")
 

@@ -27,65 +27,25 @@ a Loop's carried tensors must keep their maps from one iteration to the next.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 import onnx_ir as ir
 
-from .errors import RectonnxError
-from .offsets import AxisMap
-
-
-@dataclass(frozen=True)
-class SpatialMap:
-    """Where a tensor's (row, column) indices sit in the image."""
-
-    y: AxisMap
-    x: AxisMap
-
-    def then(self, sy: float, ty: float, sx: float, tx: float) -> SpatialMap:
-        return SpatialMap(self.y.then(sy, ty), self.x.then(sx, tx))
-
-
-@dataclass(frozen=True)
-class Untraced:
-    """The tensor is an image whose place is unknown because of `node` (op `op`)."""
-
-    node: str
-    op: str
-    why: str = ""
-
-
-@dataclass(frozen=True)
-class Stopped:
-    """The tensor is no longer an image, since `node` (op `op`).
-
-    After reshapes and element-wise ops only (GroupNorm exported as Reshape,
-    InstanceNormalization, Reshape), the elements are still in the image's memory order:
-    `flat` and `hw` are then the map and (H, W) of the image they came from, and a reshape
-    back to trailing axes (H, W) restores the map."""
-
-    node: str
-    op: str
-    flat: SpatialMap | None = None
-    hw: tuple[int, int] | None = None
-
-    def plain(self) -> Stopped:
-        """The same stop, without the memory-order promise (after an op that moves data)."""
-        return Stopped(self.node, self.op) if self.flat is not None else self
-
-
-class _Global:
-    def __repr__(self) -> str:
-        return "GLOBAL"
-
-
-GLOBAL = _Global()
-IDENTITY = SpatialMap(AxisMap(1.0, 0.0), AxisMap(1.0, 0.0))
-
-Map = SpatialMap | Untraced | Stopped | _Global
-Shapes = Mapping[str, tuple[int | None, ...] | None]
+from ..errors import RectonnxError
+from ..geometry.maps import GLOBAL, IDENTITY, Map, SpatialMap, Stopped, Untraced, merge
+from ..geometry.windows import resize_axis, transpose_shift, window_shift
+from .nodes import (
+    Shapes,
+    attr_int,
+    attr_ints,
+    const,
+    resize_attributes,
+    spatial_scales,
+    spatial_shape,
+    transpose_window,
+    window,
+)
 
 UNARY = {
     "Relu", "LeakyRelu", "PRelu", "Sigmoid", "HardSigmoid", "HardSwish", "Tanh", "Clip",
@@ -114,196 +74,14 @@ TERMINAL = {"Gemm", "MatMul", "Shape", "Size", "ArgMax", "ArgMin",
             "RoiAlign", "MaxRoiPool", "Einsum", "CumSum", "EyeLike", "OneHot"}
 
 
-def const(value: ir.Value | None) -> np.ndarray | None:
-    """The value's constant contents (initializer or Constant node), else None."""
-    if value is None:
-        return None
-    t = ir.convenience.get_const_tensor(value)
-    return None if t is None else t.numpy()
-
-
-def spatial_shape(shapes: Shapes, value: ir.Value | None) -> tuple[int, int] | None:
-    if value is None:
-        return None
-    s = shapes.get(value.name)
-    if s is None or len(s) != 4 or any(d is None for d in s[2:]):
-        return None
-    return int(s[2]), int(s[3])
-
-
-def attr_ints(node: ir.Node, name: str, default: list[int]) -> list[int]:
-    a = node.attributes.get(name)
-    return list(a.as_ints()) if a is not None else list(default)
-
-
-def attr_floats(node: ir.Node, name: str, default: list[float]) -> list[float]:
-    a = node.attributes.get(name)
-    return list(a.as_floats()) if a is not None else list(default)
-
-
-def attr_int(node: ir.Node, name: str, default: int) -> int:
-    a = node.attributes.get(name)
-    return int(a.as_int()) if a is not None else default
-
-
-def attr_str(node: ir.Node, name: str, default: str) -> str:
-    a = node.attributes.get(name)
-    if a is None:
-        return default
-    v = a.as_string()
-    return v.decode() if isinstance(v, bytes) else v
-
-
-def weight_shape(shapes: Shapes, w: ir.Value | None) -> tuple[int, ...] | None:
-    if w is None:
-        return None
-    s = shapes.get(w.name)
-    if s is None and w.shape is not None:
-        s = tuple(w.shape)
-    if s is None:
-        c = const(w)
-        s = None if c is None else c.shape
-    return s
-
-
-@dataclass(frozen=True)
-class Window:
-    """A sliding-window op's geometry with auto_pad resolved (2D only)."""
-
-    kernel: tuple[int, int]
-    stride: tuple[int, int]
-    dilation: tuple[int, int]
-    pads: tuple[int, int, int, int]  # y0, x0, y1, x1
-
-
-def window(node: ir.Node, shapes: Shapes) -> Window:
-    """Kernel, stride, dilation and explicit pads of a Conv / pooling node."""
-    if node.op_type == "Conv":
-        wshape = weight_shape(shapes, node.inputs[1])
-        kernel = attr_ints(node, "kernel_shape", list(wshape[2:]) if wshape else [])
-    else:
-        kernel = attr_ints(node, "kernel_shape", [])
-    if len(kernel) != 2:
-        raise RectonnxError(f"node '{node.name}' ({node.op_type}): only 2D windows are traced, "
-                            f"kernel_shape is {kernel}")
-    stride = attr_ints(node, "strides", [1, 1])
-    dilation = attr_ints(node, "dilations", [1, 1])
-    pads = attr_ints(node, "pads", [0, 0, 0, 0])
-    if len(stride) != 2 or len(dilation) != 2 or len(pads) != 4 or min(stride + dilation) < 1 \
-            or min(pads) < 0 or min(kernel) < 1:
-        raise RectonnxError(f"node '{node.name}' ({node.op_type}): invalid window: kernel "
-                            f"{kernel}, strides {stride}, dilations {dilation}, pads {pads}")
-    auto = attr_str(node, "auto_pad", "NOTSET")
-    if auto in ("SAME_UPPER", "SAME_LOWER"):
-        hw = spatial_shape(shapes, node.inputs[0])
-        if hw is None:
-            raise RectonnxError(f"node '{node.name}': auto_pad={auto} needs a static input size")
-        pads = [0, 0, 0, 0]
-        for ax in range(2):
-            out = -(-hw[ax] // stride[ax])
-            total = max(0, (out - 1) * stride[ax] + (kernel[ax] - 1) * dilation[ax] + 1 - hw[ax])
-            small, big = total // 2, total - total // 2
-            pads[ax], pads[ax + 2] = (small, big) if auto == "SAME_UPPER" else (big, small)
-    elif auto == "VALID":
-        pads = [0, 0, 0, 0]
-    elif auto != "NOTSET":
-        raise RectonnxError(f"node '{node.name}': unknown auto_pad '{auto}'")
-    return Window(tuple(kernel), tuple(stride), tuple(dilation), tuple(pads))
-
-
 def _windowed(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
     w = window(node, shapes)
-    (kh, kw), (sh, sw), (dh, dw) = w.kernel, w.stride, w.dilation
-    return m.then(sh, dh * (kh - 1) / 2 - w.pads[0], sw, dw * (kw - 1) / 2 - w.pads[1])
+    return m.then(*window_shift(w.kernel, w.stride, w.dilation, w.pads[:2]))
 
 
 def _conv_transpose(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
-    wshape = weight_shape(shapes, node.inputs[1]) or ()
-    kernel = attr_ints(node, "kernel_shape", list(wshape[2:]))
-    if len(kernel) != 2:
-        raise RectonnxError(f"node '{node.name}' (ConvTranspose): only 2D is traced")
-    stride = attr_ints(node, "strides", [1, 1])
-    dil = attr_ints(node, "dilations", [1, 1])
-    pads = attr_ints(node, "pads", [0, 0, 0, 0])
-    auto = attr_str(node, "auto_pad", "NOTSET")
-    hw_in, hw_out = spatial_shape(shapes, node.inputs[0]), spatial_shape(shapes, node.outputs[0])
-    if auto in ("SAME_UPPER", "SAME_LOWER") or node.attributes.get("output_shape") is not None:
-        if hw_in is None or hw_out is None:
-            raise RectonnxError(f"node '{node.name}' (ConvTranspose): needs static shapes")
-        outpad = attr_ints(node, "output_padding", [0, 0])
-        pads = [0, 0, 0, 0]
-        for ax in range(2):
-            total = (stride[ax] * (hw_in[ax] - 1) + outpad[ax] + (kernel[ax] - 1) * dil[ax] + 1
-                     - hw_out[ax])
-            small, big = total // 2, total - total // 2
-            pads[ax] = small if auto == "SAME_UPPER" else big
-    elif auto == "VALID":
-        pads = [0, 0, 0, 0]
-    ty = (pads[0] - dil[0] * (kernel[0] - 1) / 2) / stride[0]
-    tx = (pads[1] - dil[1] * (kernel[1] - 1) / 2) / stride[1]
-    return m.then(1 / stride[0], ty, 1 / stride[1], tx)
-
-
-def resize_axis(mode: str, ctm: str, nearest_mode: str, n_in: int, n_out: int,
-                scale: float, roi: tuple[float, float] = (0.0, 1.0)) -> tuple[float, float]:
-    """(a, b): input coordinate = a * output index + b, the mode's coordinate transform.
-
-    Exact for the linear and cubic modes. Nearest gets the same continuous transform,
-    before rounding: its rounded samples differ from it by less than one input pixel, and
-    it keeps the nominal alignment that FPN / U-Net skips rely on (a nearest 2x upsample
-    of a stride-16 tensor lines up with the stride-8 lateral), where a fit of the rounded
-    coordinates would drift by a quarter of a pixel per level."""
-    if ctm in ("half_pixel", "half_pixel_symmetric"):
-        a, b = 1 / scale, 0.5 / scale - 0.5
-        if ctm == "half_pixel_symmetric":
-            b += n_in / 2 * (1 - n_out / (scale * n_in))
-    elif ctm == "pytorch_half_pixel":
-        a, b = (1 / scale, 0.5 / scale - 0.5) if n_out > 1 else (1.0, 0.0)
-    elif ctm == "tf_half_pixel_for_nn":
-        a, b = 1 / scale, 0.5 / scale
-    elif ctm == "align_corners":
-        a, b = ((n_in - 1) / (n_out - 1), 0.0) if n_out > 1 else (1.0, 0.0)
-    elif ctm == "asymmetric":
-        a, b = 1 / scale, 0.0
-    elif ctm == "tf_crop_and_resize":
-        r0, r1 = roi
-        if n_out > 1:
-            a, b = (r1 - r0) * (n_in - 1) / (n_out - 1), r0 * (n_in - 1)
-        else:
-            a, b = 1.0, (r1 - r0) * (n_in - 1) / 2 + r0 * (n_in - 1)
-    else:
-        raise RectonnxError(f"Resize coordinate_transformation_mode '{ctm}' is not traced")
-    return float(a), float(b)
-
-
-def resize_source(mode: str, ctm: str, nearest_mode: str, n_in: int, n_out: int,
-                  scale: float, clip: bool = True) -> np.ndarray:
-    """The input coordinate each output index of a Resize reads along one axis (float64):
-    continuous for linear modes, the rounded (and clipped) index for nearest. Computed with
-    each mode's own formula (not a * o + b), so that rounding matches onnxruntime's."""
-    o = np.arange(n_out, dtype=np.float64)
-    if ctm in ("half_pixel", "half_pixel_symmetric"):
-        if ctm == "half_pixel_symmetric":
-            adj = n_out / (scale * n_in)
-            centre = n_in / 2 * (1 - adj)
-            x = centre + (o + 0.5) / scale - 0.5
-        else:
-            x = (o + 0.5) / scale - 0.5
-    elif ctm == "pytorch_half_pixel":
-        x = (o + 0.5) / scale - 0.5 if n_out > 1 else np.zeros_like(o)
-    elif ctm == "align_corners":
-        x = o * (n_in - 1) / (n_out - 1) if n_out > 1 else np.zeros_like(o)
-    elif ctm == "asymmetric":
-        x = o / scale
-    else:  # tf_* modes: the affine transform itself (no rectified form is built for them)
-        ta, tb = resize_axis("linear", ctm, nearest_mode, n_in, n_out, scale)
-        x = ta * o + tb
-    if mode == "nearest":
-        x = {"round_prefer_floor": np.ceil(x - 0.5), "round_prefer_ceil": np.floor(x + 0.5),
-             "floor": np.floor(x), "ceil": np.ceil(x)}[nearest_mode]
-        if clip:
-            x = np.clip(x, 0, n_in - 1)
-    return x
+    w = transpose_window(node, shapes)
+    return m.then(*transpose_shift(w.kernel, w.stride, w.dilation, w.pads))
 
 
 def _resize(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
@@ -313,45 +91,21 @@ def _resize(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
                             "output sizes to be traced")
     if hw_in == (1, 1):
         return GLOBAL
-    rank = 4
-    roi = None
-    scales = None
-    if node.op_type == "Upsample":
-        scales = const(node.inputs[1]) if len(node.inputs) > 1 else None
-        if scales is None:
-            scales = np.array(attr_floats(node, "scales", []), dtype=np.float64)
-        ctm, nearest_mode = "asymmetric", "floor"
-        mode = attr_str(node, "mode", "nearest")
-        axes = list(range(rank))
-    else:
-        if len(node.inputs) > 2 and node.inputs[2] is not None:
-            scales = const(node.inputs[2])
-        if len(node.inputs) > 1 and node.inputs[1] is not None:
-            roi = const(node.inputs[1])
-        ctm = attr_str(node, "coordinate_transformation_mode", "half_pixel")
-        mode = attr_str(node, "mode", "nearest")
-        nearest_mode = attr_str(node, "nearest_mode", "round_prefer_floor")
-        axes = [a % rank for a in attr_ints(node, "axes", list(range(rank)))]
-        if attr_str(node, "keep_aspect_ratio_policy", "stretch") != "stretch":
-            # one scale for all resized axes: the output sizes are round(scale * input)
-            s = [hw_out[a - 2] / hw_in[a - 2] for a in axes if a >= 2]
-            scales = np.array([s[0] if a >= 2 else 1.0 for a in axes])
+    ra = resize_attributes(node)
+    scales = spatial_scales(ra, hw_in, hw_out)
     per_axis = {}
     for ax in (2, 3):
-        n_in, n_out = hw_in[ax - 2], hw_out[ax - 2]
-        s = n_out / n_in
-        if scales is not None and scales.size == len(axes) and ax in axes:
-            s = float(scales[axes.index(ax)])
         r = (0.0, 1.0)
-        if ctm == "tf_crop_and_resize":
-            if roi is None or roi.size != 2 * len(axes):
+        if ra.ctm == "tf_crop_and_resize":
+            if ra.roi is None or ra.roi.size != 2 * len(ra.axes):
                 raise RectonnxError(f"node '{node.name}' (Resize): tf_crop_and_resize needs a "
                                     "constant roi")
-            if ax in axes:
-                i = axes.index(ax)
-                r = (float(roi[i]), float(roi[len(axes) + i]))
-        per_axis[ax] = resize_axis("nearest" if mode == "nearest" else "linear", ctm,
-                                   nearest_mode, n_in, n_out, s, r)
+            if ax in ra.axes:
+                i = ra.axes.index(ax)
+                r = (float(ra.roi[i]), float(ra.roi[len(ra.axes) + i]))
+        per_axis[ax] = resize_axis("nearest" if ra.mode == "nearest" else "linear", ra.ctm,
+                                   ra.nearest_mode, hw_in[ax - 2], hw_out[ax - 2],
+                                   scales[ax - 2], r)
     (ay, by), (ax_, bx) = per_axis[2], per_axis[3]
     return m.then(ay, by, ax_, bx)
 
@@ -404,44 +158,6 @@ def _space_to_depth(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
 def _depth_to_space(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
     b = attr_int(node, "blocksize", 1)
     return m.then(1 / b, -(b - 1) / (2 * b), 1 / b, -(b - 1) / (2 * b))
-
-
-def merge(node: str, op: str, maps: list[Map], size: tuple[int, int] | None = None) -> Map:
-    """The map of an element-wise or channel merge (node `node`, op `op`) of tensors with
-    `maps`, of spatial `size` (H, W) if known. Disagreeing inputs give `Untraced`."""
-    for mp in maps:
-        if isinstance(mp, Untraced):
-            return mp
-    real = [mp for mp in maps if isinstance(mp, SpatialMap)]
-    stopped = [mp for mp in maps if isinstance(mp, Stopped)]
-    if stopped and real:
-        return Untraced(node, op, f"it mixes an image with a tensor the trace stopped following "
-                                  f"at node '{stopped[0].node}' ({stopped[0].op})")
-    if stopped:
-        return stopped[0] if all(st == stopped[0] for st in stopped) else stopped[0].plain()
-    if not real:
-        return GLOBAL
-    first = real[0]
-    for mp in real[1:]:
-        for ax, (a, b) in enumerate(((first.y, mp.y), (first.x, mp.x))):
-            axis = "yx"[ax]
-            tol = max(a.scale, b.scale) * (1 + 1e-6)
-            if size is None:
-                bad = abs(a.scale - b.scale) > 1e-6 * max(a.scale, b.scale) or \
-                    abs(a.shift - b.shift) > tol
-            else:
-                n = size[ax]
-                bad = max(abs(a.shift - b.shift),
-                          abs(a.scale * (n - 1) + a.shift - b.scale * (n - 1) - b.shift)) > tol
-            if bad:
-                return Untraced(node, op, (
-                    f"its inputs sit at different places in the image along {axis} (scale "
-                    f"{a.scale:g} shift {a.shift:g} vs scale {b.scale:g} shift {b.shift:g}, "
-                    "more than one input pixel apart)"))
-    n = len(real)
-    return SpatialMap(
-        AxisMap(sum(mp.y.scale for mp in real) / n, sum(mp.y.shift for mp in real) / n),
-        AxisMap(sum(mp.x.scale for mp in real) / n, sum(mp.x.shift for mp in real) / n))
 
 
 def _is_broadcast(shapes: Shapes, value: ir.Value) -> bool:
@@ -627,7 +343,7 @@ def _rule(node: ir.Node, ins: list[Map | None], shapes: Shapes) -> Map | None:
                 len(s_in) >= 2 and len(s_out) >= 2 and tuple(s_in[-2:]) == tuple(s_out[-2:]):
             if op != "Gather" or attr_int(node, "axis", 0) % len(s_in) < len(s_in) - 2:
                 return m
-        return Stopped(node.name, op) if isinstance(m, SpatialMap | _Global) else m
+        return Stopped(node.name, op) if isinstance(m, SpatialMap) or m is GLOBAL else m
     if op == "Split":
         m = ins[0]
         if m is None:

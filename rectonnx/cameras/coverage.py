@@ -1,4 +1,4 @@
-"""Sanity checks a deployment needs before trusting a rewrite, and `rectonnx info`.
+"""Whether a calibration can describe the image a network sees, before trusting a rewrite.
 
 - `camera_coverage`: how much of the image has a ray. A calibration whose model stops being
   invertible inside the image (a polynomial that turns back, a Double Sphere corner) leaves
@@ -6,25 +6,20 @@
   and is refused.
 - `check_input_size`: the network input must be a uniform resize of the (cropped) camera
   image; a different aspect ratio almost always means a letterbox or crop the user forgot.
-- `inspect_model`: what `rewrite` would do to each Conv, without a calibration if need be.
+- `check_crop`: a crop must lie inside the calibrated image.
 """
 
 from __future__ import annotations
 
-import warnings
-from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
-import onnx
 
-from .cameras import Camera
-from .errors import RectonnxError
-from .rewrite import Report, rewrite
+from ..errors import RectonnxError
+from .base import Camera
 
 MIN_COVERAGE = 0.5
+
+
 ASPECT_TOLERANCE = 0.01
-DEFAULT_SIZE = (512, 512)  # (H, W) assumed by `info` for a model of dynamic size
 
 
 def camera_coverage(camera: Camera, samples: int = 20000) -> float:
@@ -78,63 +73,3 @@ def check_crop(camera: Camera, crop: tuple[int, int, int, int] | None) -> None:
     if x < 0 or y < 0 or x + w > camera.width or y + h > camera.height:
         raise RectonnxError(f"--crop {x},{y},{w},{h} is not inside the {camera.width}x"
                             f"{camera.height} calibrated image")
-
-
-def model_input_size(model: onnx.ModelProto) -> tuple[int, int] | None:
-    """The image input's fixed (H, W), or None when it is dynamic."""
-    from .prepare import image_input_proto
-
-    dims = image_input_proto(model).type.tensor_type.shape.dim
-    hw = [d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None
-          for d in dims[2:]]
-    return None if None in hw else (int(hw[0]), int(hw[1]))
-
-
-def _probe_camera(height: int, width: int) -> Camera:
-    """A nearly-pinhole camera (equidistant, 1/4 of a radian across the image): `rewrite` run
-    with it shows which Convs it would convert without needing the user's calibration."""
-    from .cameras.radial import PolynomialRadialLens
-
-    f = 4.0 * max(width, height)
-    return Camera(lens=PolynomialRadialLens([0.0, f], name="probe"), width=width,
-                  height=height, A=np.eye(2), c=np.array([(width - 1) / 2, (height - 1) / 2]),
-                  source="probe")
-
-
-@dataclass
-class Inspection:
-    """What `rewrite` would do: its report (partial when it stopped at `error`)."""
-
-    report: Report
-    input_size: tuple[int, int]  # (H, W)
-    size_source: str  # 'calibration', '--input-size', 'model', 'assumed'
-    error: str | None
-    warnings: list[str]
-    with_camera: bool
-
-
-def inspect_model(model: onnx.ModelProto | str | Path, camera: Camera | None = None,
-                  input_size: tuple[int, int] | None = None) -> Inspection:
-    """Run the pass without writing anything; with no camera, on a probe camera (the offsets
-    are then meaningless, the decisions and traced scales are those of any camera)."""
-    from .prepare import load_proto
-
-    proto = load_proto(model)
-    if input_size is not None:
-        size, source = input_size, "--input-size"
-    elif camera is not None:
-        size, source = (camera.height, camera.width), "calibration"
-    elif (fixed := model_input_size(proto)) is not None:
-        size, source = fixed, "model"
-    else:
-        size, source = DEFAULT_SIZE, "assumed"
-    cam = camera if camera is not None else _probe_camera(*size)
-    report, error = Report(), None
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            rewrite(proto, cam, input_size=size, report=report)
-        except RectonnxError as e:
-            error = str(e)
-    return Inspection(report, tuple(size), source, error, [str(w.message) for w in caught],
-                      camera is not None)

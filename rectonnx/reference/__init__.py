@@ -2,15 +2,15 @@
 
 `rectify_module` walks the module with torch.fx (its own walker, independent of the ONNX
 trace, so the equivalence tests also check the trace), finds where every Conv2d's input
-sits in the image, computes the offsets with the same `offsets.layer_offsets` as the ONNX
-pass, and swaps each Conv2d (kernel > 1) for a `RectConv2d` that shares the Conv2d's
+sits in the image, computes the offsets with the same `geometry.kernels.layer_offsets` as the
+ONNX pass, and swaps each Conv2d (kernel > 1) for a `RectConv2d` that shares the Conv2d's
 weight and bias. Only torch needs to be installed for this module (a test dependency).
 """
 
 from __future__ import annotations
 
 import operator
-import re
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,10 +20,12 @@ from torch import nn
 from torch.fx.passes.shape_prop import ShapeProp
 from torchvision.ops import deform_conv2d
 
-from .cameras import Camera
-from .errors import RectonnxError
-from .offsets import AxisMap, ConvGeometry, layer_offsets
-from .trace import GLOBAL, IDENTITY, SpatialMap, Untraced, merge, resize_axis
+from ..cameras import Camera
+from ..errors import RectonnxError
+from ..geometry.kernels import ConvGeometry, layer_offsets
+from ..geometry.maps import GLOBAL, IDENTITY, AxisMap, SpatialMap, Untraced, merge
+from ..geometry.windows import resize_axis, window_shift
+from ..settings import Settings
 
 
 class RectConv2d(nn.Module):
@@ -69,8 +71,7 @@ def _pair(v) -> tuple[int, int]:
 
 
 def _window_map(m: SpatialMap, kernel, stride, dilation, pad_tl) -> SpatialMap:
-    (kh, kw), (sh, sw), (dh, dw) = _pair(kernel), _pair(stride), _pair(dilation)
-    return m.then(sh, dh * (kh - 1) / 2 - pad_tl[0], sw, dw * (kw - 1) / 2 - pad_tl[1])
+    return m.then(*window_shift(_pair(kernel), _pair(stride), _pair(dilation), pad_tl))
 
 
 _PASS_MODULES = (nn.BatchNorm2d, nn.ReLU, nn.ReLU6, nn.Hardswish, nn.Hardsigmoid, nn.Sigmoid,
@@ -230,23 +231,21 @@ def trace_module(gm: torch.fx.GraphModule) -> dict[torch.fx.Node, object]:
 
 
 def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int] | None = None,
-                   *, orientation: str = "up", scale: float = 1.0, include: str | None = None,
-                   exclude: str | None = None, ops=None) -> nn.Module:
+                   *, settings: Settings | None = None, **knobs: Any) -> nn.Module:
     """`module` with every call of a Conv2d (kernel > 1) made a RectConv2d for `camera`.
 
     Returns a torch.fx GraphModule: a Conv2d called several times (FCOS's head, shared over
     the FPN levels) gets its own offsets per call. `input_size` (H, W) is the network's
     input size (the camera is resized to it); by default the calibration's size. Parameters
-    and buffers are shared with `module`, not copied. `include`/`exclude` are regular
-    expressions on module names. `ops` are the operator kinds rectified, as in `rewrite`
-    (default spatial_ops.DEFAULT_OPS; pooling, ConvTranspose2d and nearest Upsample
-    modules: see reference_ops).
+    and buffers are shared with `module`, not copied. The knobs are those of `rewrite`
+    (settings.Settings, as an object and/or keywords): `include`/`exclude` are searched in
+    module paths (functional calls: the fx node name), `ops` are the operator kinds
+    rectified (pooling, ConvTranspose2d and nearest Upsample modules: see reference/ops.py),
+    `crop` and `up` change the camera as in `rewrite`.
     """
-    from .spatial_ops import parse_ops
-
-    ops = parse_ops(ops)
-    if input_size is not None:
-        camera = camera.resized(int(input_size[1]), int(input_size[0]))
+    settings = Settings.build(settings, **knobs)
+    ops = settings.ops
+    camera = settings.network_camera(camera, input_size)
     h, w = camera.height, camera.width
     gm = torch.fx.symbolic_trace(module)
     was_training = module.training
@@ -266,9 +265,7 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
         if "conv" not in ops:  # issue 10 hook
             continue
         name = node.target
-        if include is not None and not re.search(include, name):
-            continue
-        if exclude is not None and re.search(exclude, name):
+        if not settings.selected(name):
             continue
         m = maps.get(node.all_input_nodes[0])
         if isinstance(m, Untraced) or m is None:
@@ -281,16 +278,15 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
         geom = ConvGeometry(_pair(conv.kernel_size), _pair(conv.stride), _pair(conv.dilation),
                             pads, (shape[2], shape[3]), AxisMap(m.y.scale, m.y.shift),
                             AxisMap(m.x.scale, m.x.shift))
-        lo = layer_offsets(camera, geom, scale=scale, orientation=orientation)
+        lo = layer_offsets(camera, geom, scale=settings.scale, orientation=settings.orientation)
         new_name = f"rectconv_{calls}_{name.replace('.', '_')}"
         gm.add_submodule(new_name, RectConv2d(conv, lo.offsets, pads))
         node.target = new_name
         calls += 1
     # issue 10 hook: pooling / ConvTranspose2d / nearest Upsample forms, by module name
-    from .reference_ops import rectify_spatial_modules
+    from .ops import rectify_spatial_modules
 
-    spatial = rectify_spatial_modules(gm, maps, module, camera, ops, include=include,
-                                      exclude=exclude, scale=scale, orientation=orientation)
+    spatial = rectify_spatial_modules(gm, maps, module, camera, settings)
     for name, new in spatial.items():
         new_name = f"rectified_{name.replace('.', '_')}"
         gm.add_submodule(new_name, new)

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import Camera
-from .errors import RectonnxError
-from .offsets import sample_points
+from ..cameras import Camera
+from ..errors import RectonnxError
+from .kernels import sample_points
 
 
 @dataclass(frozen=True)

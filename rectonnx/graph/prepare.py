@@ -18,7 +18,7 @@ import onnx
 import onnx_ir as ir
 import onnx_ir.passes.common
 
-from .errors import RectonnxError
+from ..errors import RectonnxError
 
 MIN_OPSET = 19
 MIN_IR_VERSION = 9  # the IR version that came with opset 19

@@ -2,16 +2,13 @@
 (issue 10), used by `reference.rectify_module(..., ops=...)`.
 
 The positions and weights come from the same geometry functions as the ONNX pass
-(`spatial_ops.pool_sampling`, `upsample_sampling`, `layer_offsets`), as the Conv reference
+(`geometry.sampling.pool_sampling`, `upsample_sampling`, `layer_offsets`), as the Conv reference
 shares its offsets; the execution is independent: torch's grid_sample for the windows, and
 for ConvTranspose the adjoint of torchvision's deform_conv2d taken by autograd (not the
 ONNX pass's transposed gather table).
 """
 
 from __future__ import annotations
-
-import re
-from collections.abc import Iterable
 
 import numpy as np
 import torch
@@ -20,23 +17,23 @@ import torch.nn.functional as F
 from torch import nn
 from torchvision.ops import deform_conv2d
 
-from . import spatial_ops
-from .cameras import Camera
-from .errors import RectonnxError
-from .offsets import ConvGeometry, layer_offsets
-from .spatial_ops import (
+from ..cameras import Camera
+from ..errors import RectonnxError
+from ..geometry.kernels import ConvGeometry, layer_offsets
+from ..geometry.maps import SpatialMap, Untraced
+from ..geometry.sampling import (
     TransposeSampling,
     WindowSampling,
     grid_of,
-    pool_output_size,
     pool_sampling,
-    regular_taps,
+    transpose_form,
     transpose_geometry,
     transpose_reads,
     upsample_offsets,
     upsample_sampling,
 )
-from .trace import SpatialMap, Untraced, resize_axis, resize_source
+from ..geometry.windows import nearest_upsample, pool_output_size, regular_taps
+from ..settings import Settings
 
 
 class RectWindow2d(nn.Module):
@@ -172,18 +169,16 @@ def _shape(node: torch.fx.Node):
 
 
 def rectify_spatial_modules(gm: torch.fx.GraphModule, maps: dict, module: nn.Module,
-                            camera: Camera, ops: Iterable[str], *, include: str | None = None,
-                            exclude: str | None = None, scale: float = 1.0,
-                            orientation: str = "up") -> dict[str, nn.Module]:
+                            camera: Camera, settings: Settings) -> dict[str, nn.Module]:
     """Rectified replacements {module name: new module} for the MaxPool2d / AvgPool2d /
     ConvTranspose2d / nearest Upsample modules of the kinds in `ops`. Functional calls
     (F.max_pool2d, F.avg_pool2d, F.interpolate nearest) are replaced in `gm` itself by a
     call of a new submodule. `gm` has run ShapeProp; `maps` is `reference.trace_module(gm)`."""
-    ops = set(ops)
+    ops = set(settings.ops)
     done: dict[str, nn.Module] = {}
     for node in list(gm.graph.nodes):
         if node.op == "call_function":
-            _functional(gm, node, maps, camera, ops, include, exclude, scale, orientation)
+            _functional(gm, node, maps, camera, settings)
             continue
         if node.op != "call_module":
             continue
@@ -194,9 +189,7 @@ def rectify_spatial_modules(gm: torch.fx.GraphModule, maps: dict, module: nn.Mod
         name = node.target
         if kind is None or kind not in ops:
             continue
-        if include is not None and not re.search(include, name):
-            continue
-        if exclude is not None and re.search(exclude, name):
+        if not settings.selected(name):
             continue
         src = node.all_input_nodes[0]
         m_in, m_out = maps.get(src), maps.get(node)
@@ -211,11 +204,11 @@ def rectify_spatial_modules(gm: torch.fx.GraphModule, maps: dict, module: nn.Mod
         in_hw, out_hw = tuple(in_shape[2:]), tuple(out_shape[2:])
         original = module.get_submodule(name)
         if kind == "pool":
-            new = _pool(mod, camera, m_in, in_hw, out_hw, scale, orientation)
+            new = _pool(mod, camera, m_in, in_hw, out_hw, settings)
         elif kind == "convtranspose":
-            new = _deconv(original, camera, m_out, in_hw, out_hw, scale, orientation)
+            new = _deconv(original, camera, m_out, in_hw, out_hw, settings)
         else:
-            new = _upsample(mod.mode, camera, m_out, in_hw, out_hw, scale, orientation)
+            new = _upsample(mod.mode, camera, m_out, in_hw, out_hw, settings)
         if new is not None:
             done[name] = new
     return done
@@ -236,17 +229,16 @@ class _Args:
         self.max = fn is F.max_pool2d
 
 
-def _functional(gm, node, maps, camera, ops, include, exclude, scale, orientation) -> None:
+def _functional(gm, node, maps, camera, settings: Settings) -> None:
     fn = node.target
-    if fn in (F.max_pool2d, F.avg_pool2d) and "pool" in ops:
+    if fn in (F.max_pool2d, F.avg_pool2d) and "pool" in settings.ops:
         kind = "pool"
-    elif fn in (F.interpolate, F.upsample) and "resize" in ops:
+    elif fn in (F.interpolate, F.upsample) and "resize" in settings.ops:
         kind = "resize"
     else:
         return
     name = node.name
-    if (include is not None and not re.search(include, name)) or \
-            (exclude is not None and re.search(exclude, name)):
+    if not settings.selected(name):
         return
     src = node.args[0] if node.args else node.kwargs.get("input")
     m_in, m_out = maps.get(src), maps.get(node)
@@ -254,10 +246,10 @@ def _functional(gm, node, maps, camera, ops, include, exclude, scale, orientatio
         return
     in_hw, out_hw = tuple(_shape(src)[2:]), tuple(_shape(node)[2:])
     if kind == "pool":
-        new = _pool(_Args(fn, node), camera, m_in, in_hw, out_hw, scale, orientation)
+        new = _pool(_Args(fn, node), camera, m_in, in_hw, out_hw, settings)
     else:
         mode = node.kwargs.get("mode", node.args[3] if len(node.args) > 3 else "nearest")
-        new = _upsample(mode, camera, m_out, in_hw, out_hw, scale, orientation)
+        new = _upsample(mode, camera, m_out, in_hw, out_hw, settings)
     if new is None:
         return
     target = f"rectified_fn_{name}"
@@ -272,7 +264,7 @@ def _functional(gm, node, maps, camera, ops, include, exclude, scale, orientatio
     gm.graph.erase_node(node)
 
 
-def _pool(mod, camera, m, in_hw, out_hw, scale, orientation):
+def _pool(mod, camera, m, in_hw, out_hw, settings: Settings):
     k = _pair(mod.kernel_size)
     if k == (1, 1) or getattr(mod, "return_indices", False) or \
             getattr(mod, "divisor_override", None) is not None:
@@ -285,45 +277,37 @@ def _pool(mod, camera, m, in_hw, out_hw, scale, orientation):
                  for a in range(2))
     if size != out_hw:
         raise RectonnxError(f"pool output size {out_hw} != expected {size}")
-    lo = layer_offsets(camera, ConvGeometry(k, s, d, pads, out_hw, m.y, m.x), scale=scale,
-                       orientation=orientation)
+    lo = layer_offsets(camera, ConvGeometry(k, s, d, pads, out_hw, m.y, m.x),
+                       scale=settings.scale, orientation=settings.orientation)
     kind = "max" if isinstance(mod, nn.MaxPool2d) or getattr(mod, "max", False) else "avg"
     ws = pool_sampling(kind, lo.dense(), k, s, d, pads, in_hw, out_hw,
-                       bool(getattr(mod, "count_include_pad", False)))
+                       bool(getattr(mod, "count_include_pad", False)), settings.pool_sampling)
     return RectWindow2d(ws)
 
 
-def _deconv(mod: nn.ConvTranspose2d, camera, m_out, in_hw, out_hw, scale, orientation):
+def _deconv(mod: nn.ConvTranspose2d, camera, m_out, in_hw, out_hw, settings: Settings):
     k = _pair(mod.kernel_size)
     if k == (1, 1) or mod.padding_mode != "zeros" or not isinstance(m_out, SpatialMap):
         return None
     s, d, p = _pair(mod.stride), _pair(mod.dilation), _pair(mod.padding)
-    form = spatial_ops.transpose_form(k, s, d)
+    form = transpose_form(settings.transpose_form, k, s, d)
     geom = transpose_geometry(form, k, s, d, p, in_hw, out_hw, m_out)
-    lo = layer_offsets(camera, geom, scale=scale, orientation=orientation)
+    lo = layer_offsets(camera, geom, scale=settings.scale, orientation=settings.orientation)
     return RectConvTranspose2d(mod, TransposeSampling(lo.dense(), k, s, d, p, in_hw, out_hw,
                                                       form))
 
 
-def _upsample(mode: str, camera, m_out, in_hw, out_hw, scale, orientation):
+def _upsample(mode: str, camera, m_out, in_hw, out_hw, settings: Settings):
     # torch's nearest, floor(o * in / out), is ONNX's asymmetric / floor Resize; its
     # nearest-exact is exported as index arithmetic, not a Resize, and is left alone here too
     if mode != "nearest" or not isinstance(m_out, SpatialMap):
         return None
-    ctm, nearest_mode = "asymmetric", "floor"
-    factors = []
-    for a in range(2):
-        f = out_hw[a] / in_hw[a]
-        if f != int(f) or f < 1:
-            return None
-        factors.append(int(f))
-    if factors == [1, 1]:
+    plan = nearest_upsample("asymmetric", "floor", in_hw, out_hw)
+    if isinstance(plan, str):
         return None
-    sources = tuple(resize_source("nearest", ctm, nearest_mode, in_hw[a], out_hw[a],
-                                  factors[a]) for a in range(2))
-    axis_maps = tuple(resize_axis("nearest", ctm, nearest_mode, in_hw[a], out_hw[a],
-                                  factors[a]) for a in range(2))
-    lo = upsample_offsets(camera, m_out, tuple(factors), sources, axis_maps, scale,
-                          orientation)
-    return RectWindow2d(upsample_sampling(lo.dense(), tuple(factors), sources, axis_maps,
-                                          in_hw))
+    factors, sources, axis_maps = plan
+    anchor = settings.upsample_anchor
+    lo = upsample_offsets(camera, m_out, factors, sources, axis_maps, settings.scale,
+                          settings.orientation, anchor)
+    return RectWindow2d(upsample_sampling(lo.dense(), factors, sources, axis_maps, in_hw,
+                                          anchor))

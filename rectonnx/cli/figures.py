@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cameras import Camera
-from .errors import RectonnxError
-from .offsets import sample_points
+from ..cameras import Camera
+from ..errors import RectonnxError
+from ..geometry.kernels import sample_points
 
 PAD = 8  # margin around and between panels, pixels
 LEGEND = 40  # height of the legend strip under the panels, pixels

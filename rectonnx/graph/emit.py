@@ -14,7 +14,7 @@ expanded in-graph to the batch size when the batch is dynamic:
   graph from the original weight (folded when the session is created), so the file does
   not grow. Measured (tools/bench_formulations.py, 2 threads): faster at O = C / 4 and below
   (2048 -> 512: 1.4x Conv against 1.8-1.9x; 256 -> 64: 1.5x against 2.4x), slower at O = C / 2;
-  not used when the mixed tensor would pass MIXED_MAX_BYTES.
+  not used when the mixed tensor would pass the `mixed_max_bytes` setting.
 
 Offsets are stored compactly: the coarse field as an initializer and a constant Resize
 (linear, align_corners) to the layer's output size, which onnxruntime folds into a constant
@@ -26,8 +26,8 @@ from __future__ import annotations
 import numpy as np
 import onnx_ir as ir
 
-from .offsets import LayerOffsets
-from .trace import Window
+from ..geometry.kernels import LayerOffsets
+from .nodes import Window
 
 
 def unique_name(base: str, taken: set[str]) -> str:
@@ -92,22 +92,16 @@ def expand_to_batch(graph: ir.Graph, conv: ir.Node, off: ir.Value, chw: tuple[in
     return exp.outputs[0]
 
 
-MIXED_MAX_RATIO = 0.25  # outputs / inputs at or below which "mix+sample" is used (measured)
-# the largest mixed tensor (T * O channels at the layer's size, float32, per image) it may
-# make: FCN-ResNet50's head at 966x1280 (357 MB) gained nothing in the whole network and
-# grew the session's peak memory by 165 MB; DeepLabV3's ASPP branches (178 MB) gained
-MIXED_MAX_BYTES = 256 * 2 ** 20
-
-
-def mixable(win: Window, wshape, group: int, in_hw, out_hw) -> bool:
+def mixable(win: Window, wshape, group: int, in_hw, out_hw, max_ratio: float,
+            max_bytes: int) -> bool:
     """Whether "mix+sample" applies and is expected to win: group 1, stride 1, the output
-    the size of the input (the 1x1 DeformConv keeps the size), O <= C * MIXED_MAX_RATIO,
-    and the mixed tensor no larger than MIXED_MAX_BYTES."""
+    the size of the input (the 1x1 DeformConv keeps the size), O <= C * max_ratio,
+    and the mixed tensor no larger than max_bytes."""
     o, c, kh, kw = (int(v) for v in wshape)
     if not (group == 1 and tuple(win.stride) == (1, 1) and in_hw is not None
-            and tuple(in_hw) == tuple(out_hw) and o <= c * MIXED_MAX_RATIO):
+            and tuple(in_hw) == tuple(out_hw) and o <= c * max_ratio):
         return False
-    return 4 * kh * kw * o * int(np.prod(out_hw)) <= MIXED_MAX_BYTES
+    return 4 * kh * kw * o * int(np.prod(out_hw)) <= max_bytes
 
 
 def replace_conv_mixed(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: Window,

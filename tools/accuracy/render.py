@@ -26,8 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from .cameras.base import normalize_rays
-from .errors import RectonnxError
+from rectonnx.cameras.base import normalize_rays
+from rectonnx.errors import RectonnxError
 
 _POLE_EPS = 1e-3
 _CHUNK = 1 << 18  # rays per vectorised chunk (bounds memory for the ray-to-view ownership)

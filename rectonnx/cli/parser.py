@@ -1,0 +1,243 @@
+"""The `rectonnx` argument parser: subcommands, options and their types (each option's
+value is checked here, so a bad one is a one-line usage error)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ..errors import RectonnxError
+from ..version import __version__
+from .commands import (
+    EXIT_BAD_INPUT,
+    cmd_calib_convert,
+    cmd_check,
+    cmd_info,
+    cmd_rewrite,
+    cmd_show,
+)
+
+
+class UsageError(RectonnxError):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (and exit code 2, as argparse has it)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _size(text: str) -> tuple[int, int]:
+    """'WxH' -> (H, W)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 640x480, got '{text}'") \
+            from e
+    if w <= 0 or h <= 0 or w > 65536 or h > 65536:
+        raise argparse.ArgumentTypeError(f"size must be between 1 and 65536, got '{text}'")
+    return h, w
+
+
+def _crop(text: str) -> tuple[int, int, int, int]:
+    try:
+        x, y, w, h = (int(v) for v in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected X,Y,WIDTH,HEIGHT, got '{text}'") from e
+    if w <= 0 or h <= 0 or x < 0 or y < 0:
+        raise argparse.ArgumentTypeError(f"crop must have x, y >= 0 and a positive size, got "
+                                         f"'{text}'")
+    return x, y, w, h
+
+
+def _up(text: str) -> tuple[float, float, float]:
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got '{text}'") from e
+    if len(v) != 3 or not all(math.isfinite(t) for t in v) or not any(v):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, not all zero, "
+                                         f"got '{text}'")
+    return v  # type: ignore[return-value]
+
+
+def _finite(text: str, zero_ok: bool) -> float:
+    """A finite number > 0 (or >= 0 with `zero_ok`), for --scale and --min-offset."""
+    try:
+        v = float(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from e
+    if not ((v >= 0 if zero_ok else v > 0) and v < float("inf")):
+        raise argparse.ArgumentTypeError(
+            f"must be a number >= 0, got '{text}'" if zero_ok else
+            f"must be a positive number, got '{text}'")
+    return v
+
+
+def _positive(text: str) -> float:
+    return _finite(text, zero_ok=False)
+
+
+def _non_negative(text: str) -> float:
+    return _finite(text, zero_ok=True)
+
+
+def _index(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected a camera index (0, 1, ...), got '{text}'") \
+            from e
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"camera index must be >= 0, got {v}")
+    return v
+
+
+def _ops(text: str) -> tuple[str, ...]:
+    from ..settings import parse_ops
+
+    try:
+        return parse_ops(text)
+    except RectonnxError as e:
+        raise argparse.ArgumentTypeError(str(e)) from e
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="rectonnx",
+        description="Adapt CNNs trained on perspective images to fisheye cameras (RectConv), "
+                    "as an ONNX graph pass.",
+        epilog="exit codes: 0 ok, 1 check failed, 2 bad usage or input, 3 internal error. "
+               "Run 'rectonnx COMMAND --help' for a command's options.")
+    p.add_argument("--version", action="version", version=f"rectonnx {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks for errors")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser,
+                           help="what to do (each has its own --help)")
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("-q", "--quiet", dest="verbosity", action="store_const", const=0,
+                        default=1, help="print nothing but errors")
+        sp.add_argument("-v", "--verbose", dest="verbosity", action="store_const", const=2,
+                        help="print more detail (settings, calibration hash)")
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show tracebacks for errors")
+
+    def camera_opts(sp: argparse.ArgumentParser, size: bool = True) -> None:
+        sp.add_argument("--camera", type=_index, default=0, metavar="INDEX",
+                        help="camera index in a multi-camera calibration (default 0)")
+        sp.add_argument("--crop", type=_crop, metavar="X,Y,W,H",
+                        help="the network sees this crop of the calibrated image")
+        sp.add_argument("--up", type=_up, metavar="X,Y,Z",
+                        help="the world's up direction in the camera frame, which the kernels "
+                             "keep vertical (default: the calibration's; -y for formats "
+                             "without one, WoodScape's from its extrinsics)")
+        if size:
+            sp.add_argument("--input-size", type=_size, metavar="WxH",
+                            help="network input size; the (cropped) camera image is resized "
+                                 "to it (default: the calibration's size)")
+            sp.add_argument("--stretch", action="store_true",
+                            help="allow an --input-size whose aspect ratio differs from the "
+                                 "camera's (an uneven resize)")
+
+    rw = sub.add_parser("rewrite", help="rectify a model's convolutions for a camera",
+                        description="Replace every Conv with a kernel > 1 by a DeformConv "
+                                    "with constant offsets computed from the calibration. "
+                                    "Prints a per-layer table on stderr.")
+    rw.add_argument("model", help="input ONNX model (never modified)")
+    rw.add_argument("calib", help="calibration file (any supported format)")
+    rw.add_argument("output", help="output ONNX model (written atomically; not the input)")
+    camera_opts(rw)
+    rw.add_argument("--include", metavar="REGEX",
+                    help="only rectify Conv nodes whose name matches")
+    rw.add_argument("--exclude", metavar="REGEX",
+                    help="never rectify Conv nodes whose name matches")
+    rw.add_argument("--orientation", choices=["up", "image"], default="up",
+                    help="kernel rows follow the camera's up direction (default) or the "
+                         "image's local x axis")
+    rw.add_argument("--ops", type=_ops, default=None, metavar="KINDS",
+                    help="operator kinds to rectify, comma-separated from conv, pool, "
+                         "convtranspose, resize, or 'all' (default: "
+                         "conv,convtranspose,resize)")
+    rw.add_argument("--scale", type=_positive, default=1.0,
+                    help="size of the rectified kernel relative to the measured tap spacing "
+                         "(default 1.0)")
+    rw.add_argument("--min-offset", type=_non_negative, default=0.0, metavar="PX",
+                    help="keep a Conv whose largest offset is below PX input-feature pixels "
+                         "(default 0: rectify every layer); a speed setting, reported")
+    rw.add_argument("--no-depthwise", action="store_true",
+                    help="keep depthwise Convs as Convs (onnxruntime's DeformConv costs "
+                         "10-40x a depthwise Conv); a speed setting, reported")
+    rw.add_argument("--json", action="store_true",
+                    help="print a machine-readable summary on stdout "
+                         "(docs/rewrite_summary.schema.json)")
+    common(rw)
+    rw.set_defaults(func=cmd_rewrite)
+
+    ck = sub.add_parser("check", help="verify a rewritten model against its original",
+                        description="Check that OUT was rewritten from IN for CALIB and that "
+                                    "each DeformConv computes what an independent reference "
+                                    "(numpy; torchvision when installed) computes on the same "
+                                    "input. Exit 0 pass, 1 fail.")
+    ck.add_argument("model", help="original ONNX model")
+    ck.add_argument("calib", help="calibration file the model was rewritten for")
+    ck.add_argument("rewritten", help="rewritten ONNX model")
+    camera_opts(ck, size=False)
+    ck.add_argument("--seed", type=int, default=0, help="seed of the random input (default 0)")
+    ck.add_argument("--tolerance", type=_positive, default=1e-4,
+                    help="largest per-layer error, relative to the layer output's largest "
+                         "value (default 1e-4)")
+    ck.add_argument("--no-torch", action="store_true",
+                    help="skip the torchvision reference even if torch is installed")
+    ck.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    common(ck)
+    ck.set_defaults(func=cmd_check, input_size=None)
+
+    inf = sub.add_parser("info", help="list a model's Convs and what rewrite would do",
+                         description="Every Conv with its kernel, stride, dilation and traced "
+                                     "input scale, and what rewrite would do to it (with CALIB "
+                                     "also the largest offset). Writes nothing.")
+    inf.add_argument("model", help="ONNX model")
+    inf.add_argument("calib", nargs="?", help="calibration file (optional)")
+    camera_opts(inf)
+    inf.add_argument("--json", action="store_true", help="print the table as JSON on stdout")
+    common(inf)
+    inf.set_defaults(func=cmd_info)
+
+    sh = sub.add_parser("show", help="draw the rectified kernels of a calibration (PNG)",
+                        description="Draw kernel footprints over the image, regular (cyan) vs "
+                                    "rectified (red), and a heat map of the largest offset.")
+    sh.add_argument("calib", help="calibration file")
+    sh.add_argument("-o", "--output", required=True, metavar="PNG", help="output PNG path")
+    sh.add_argument("--image", metavar="IMG",
+                    help="draw over this image from the camera (PNG; any format with Pillow)")
+    sh.add_argument("--layer-scale", type=_positive, metavar="S",
+                    help="image pixels between kernel taps, i.e. a layer's input scale "
+                         "(default: calibration width / 40)")
+    sh.add_argument("--kernel", type=int, default=3, metavar="K", help="kernel size (default 3)")
+    sh.add_argument("--width", type=int, metavar="PX",
+                    help="width of each panel (default: calibration width, at most 960)")
+    sh.add_argument("--columns", type=int, default=8, metavar="N",
+                    help="kernels per row of the grid (default 8)")
+    sh.add_argument("--orientation", choices=["up", "image"], default="up",
+                    help="as for rewrite (default up)")
+    camera_opts(sh, size=False)
+    common(sh)
+    sh.set_defaults(func=cmd_show, input_size=None)
+
+    cal = sub.add_parser("calib", help="calibration utilities",
+                         description="Calibration utilities.")
+    calsub = cal.add_subparsers(dest="calib_command", metavar="ACTION", parser_class=_Parser,
+                                help="what to do with the calibration")
+    conv = calsub.add_parser("convert", help="write a calibration in rectonnx's own JSON",
+                             description="Read a calibration in any supported format and "
+                                         "write it in rectonnx's own JSON.")
+    conv.add_argument("calib", help="calibration file (any supported format)")
+    conv.add_argument("output", help="output JSON path, or - for stdout")
+    conv.add_argument("--camera", type=_index, default=0, metavar="INDEX",
+                      help="camera index in a multi-camera calibration (default 0)")
+    common(conv)
+    conv.set_defaults(func=cmd_calib_convert)
+    cal.set_defaults(func=None, subparser=cal)
+    return p

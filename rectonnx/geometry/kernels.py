@@ -1,0 +1,315 @@
+"""Offset geometry: where each kernel tap of each layer should sample so that it sees a locally
+rectified patch (the RectConv method).
+
+For one kernel centred at image pixel uv:
+1. the regular taps (spacing x dilation image pixels apart) are back-projected to unit rays;
+2. the centre ray c (of uv itself) defines the tangent plane of the unit sphere at c; the
+   regular taps are carried onto it by central projection (p = r / (r . c));
+3. the tap spacing s on that plane is measured from the regular taps' extent: w_grid is the
+   mean width (first to last tap) of the footprint's first and last rows, h_grid the mean
+   height of its first and last columns, each divided by its extent in image pixels; s is
+   the mean of the two (for a square kernel, s = (w_grid + h_grid) / 2 / (k - 1) per tap
+   gap), i.e. the plane length of one image pixel there, times the user's `scale` (default
+   1.0, the paper's choice). Measuring on the outer rows and columns makes a dilated kernel
+   exactly the subsampled larger kernel;
+4. a regular grid with that spacing (keeping the kernel's own per-axis spacing x dilation)
+   is laid on the plane, its axes along the camera's `up` (default) or along the image's
+   local x direction (`orientation="image"`), and projected back to pixels.
+
+Orientation singularities: with "up", the grid's y axis is the projection of -up onto the
+tangent plane, which vanishes where the centre ray is within 1e-3 rad of +-up (looking
+straight up or down); there, and only there, the image orientation is used instead. The
+image orientation has no such pole (it follows the lens's local x direction everywhere).
+
+Locations where any regular tap, the centre, or a rectified tap falls outside the camera's
+valid domain (or a tap is 90 degrees or more from the centre) keep the regular kernel: their
+offsets are zero, and `LayerOffsets.fallback` counts them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cameras import Camera
+from ..errors import RectonnxError
+from .maps import AxisMap
+
+ORIENTATIONS = ("up", "image")
+POLE_MARGIN_DEG = 20.0
+_POLE_EPS = 1e-3
+_CHUNK_POINTS = 1 << 21  # taps per vectorised chunk, bounds memory on large first layers
+
+
+def _pair(v, what: str) -> tuple[float, float]:
+    if np.isscalar(v):
+        return float(v), float(v)
+    t = tuple(float(x) for x in v)
+    if len(t) != 2:
+        raise RectonnxError(f"{what}: expected one value or (y, x), got {v!r}")
+    return t
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / n, n[..., 0]
+
+
+def _basis(camera: Camera, uv: np.ndarray, c: np.ndarray, orientation: str,
+           step: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tangent-plane axes (e_x, e_y) at unit rays c, and whether they are defined."""
+    # image orientation: the lens's local x direction at uv, carried onto the tangent plane
+    hx = 0.5 * step[1]
+    right, v_r = camera.unproject(uv + np.array([hx, 0.0]))
+    left, v_l = camera.unproject(uv - np.array([hx, 0.0]))
+    d = right - left
+    ex_img, n_img = _unit(d - np.sum(d * c, axis=-1, keepdims=True) * c)
+    ey_img = np.cross(c, ex_img)
+    ok_img = v_r & v_l & (n_img > 0)
+    if orientation == "image":
+        return ex_img, ey_img, ok_img
+    down = -camera.up
+    ey, n = _unit(down - np.sum(down * c, axis=-1, keepdims=True) * c)
+    pole = ~(n > _POLE_EPS)
+    ey = np.where(pole[..., None], ey_img, ey)
+    ex = np.cross(ey, c)
+    ok = np.where(pole, ok_img, np.isfinite(n))
+    return ex, ey, ok
+
+
+def _regular_offsets(kernel_size: tuple[int, int], spacing: tuple[float, float],
+                     dilation: tuple[float, float]) -> np.ndarray:
+    """Regular tap positions relative to the footprint centre, (kh, kw, 2) as (x, y) px."""
+    kh, kw = kernel_size
+    gy = (np.arange(kh) - (kh - 1) / 2) * spacing[0] * dilation[0]
+    gx = (np.arange(kw) - (kw - 1) / 2) * spacing[1] * dilation[1]
+    x, y = np.meshgrid(gx, gy)
+    return np.stack([x, y], axis=-1)
+
+
+def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation):
+    kh, kw = kernel_size
+    rel = _regular_offsets(kernel_size, spacing, dilation)
+    reg = uv[:, None, None, :] + rel
+    rays, valid_t = camera.unproject(reg)
+    c, valid_c = camera.unproject(uv)
+    ex, ey, ok_b = _basis(camera, uv, c, orientation, spacing)
+    cb = c[:, None, None, :]
+    dot = np.sum(rays * cb, axis=-1)
+    valid = valid_c & ok_b & np.all(valid_t & (dot > 1e-9), axis=(1, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = rays / dot[..., None]
+    px = np.sum(p * ex[:, None, None, :], axis=-1)
+    py = np.sum(p * ey[:, None, None, :], axis=-1)
+    # plane length of one image pixel, from the regular taps' extent: the mean width of the
+    # first and last tap rows, and the mean height of the first and last tap columns
+    per_px = []
+    if kw > 1:
+        w = np.hypot(px[:, [0, -1], -1] - px[:, [0, -1], 0],
+                     py[:, [0, -1], -1] - py[:, [0, -1], 0]).mean(axis=1)
+        per_px.append(w / ((kw - 1) * spacing[1] * dilation[1]))
+    if kh > 1:
+        h = np.hypot(px[:, -1, [0, -1]] - px[:, 0, [0, -1]],
+                     py[:, -1, [0, -1]] - py[:, 0, [0, -1]]).mean(axis=1)
+        per_px.append(h / ((kh - 1) * spacing[0] * dilation[0]))
+    if not per_px:  # 1x1: nothing to rectify
+        return reg, valid
+    s = scale * np.mean(per_px, axis=0)
+    grid = (cb + s[:, None, None, None] * (rel[None, ..., 0:1] * ex[:, None, None, :]
+                                           + rel[None, ..., 1:2] * ey[:, None, None, :]))
+    out, valid_p = camera.project(grid)
+    valid &= np.all(valid_p, axis=(1, 2)) & np.isfinite(s)
+    out = np.where(valid[:, None, None, None], out, reg)
+    return out, valid
+
+
+def sample_points(camera: Camera, uv: np.ndarray, kernel_size: tuple[int, int] = (3, 3),
+                  spacing: float | tuple[float, float] = 1.0,
+                  dilation: int | tuple[int, int] = (1, 1), scale: float = 1.0,
+                  orientation: str = "up", return_valid: bool = False):
+    """Rectified tap positions (..., kh, kw, 2) as (x, y) image pixels, for kernels centred
+    at `uv` (..., 2), whose regular taps are `spacing` x `dilation` image pixels apart
+    (each one value or (y, x)).
+
+    With `return_valid`, also returns (...) booleans: False where the kernel kept its regular
+    shape because a tap left the camera's valid domain.
+    """
+    if orientation not in ORIENTATIONS:
+        raise RectonnxError(f"orientation must be one of {ORIENTATIONS}, got '{orientation}'")
+    if not (np.isfinite(scale) and scale > 0):
+        raise RectonnxError(f"scale must be a positive number, got {scale}")
+    kh, kw = (int(k) for k in kernel_size)
+    sp, dl = _pair(spacing, "spacing"), _pair(dilation, "dilation")
+    uv = np.asarray(uv, dtype=np.float64)
+    lead = uv.shape[:-1]
+    flat = uv.reshape(-1, 2)
+    per = max(1, _CHUNK_POINTS // (kh * kw))
+    outs, vals = [], []
+    for i in range(0, flat.shape[0], per):
+        o, v = _sample_chunk(camera, flat[i:i + per], (kh, kw), sp, dl, scale, orientation)
+        outs.append(o)
+        vals.append(v)
+    pts = (np.concatenate(outs) if outs else np.zeros((0, kh, kw, 2))).reshape(*lead, kh, kw, 2)
+    if return_valid:
+        return pts, (np.concatenate(vals) if vals else np.zeros(0, bool)).reshape(lead)
+    return pts
+
+
+
+
+@dataclass(frozen=True)
+class ConvGeometry:
+    """Everything that fixes a layer's offsets: equal geometries share one offset tensor."""
+
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+    dilation: tuple[int, int]
+    pads: tuple[int, int, int, int]  # top, left, bottom, right (ONNX order: y0, x0, y1, x1)
+    out_size: tuple[int, int]  # (H, W) of the conv output
+    map_y: AxisMap
+    map_x: AxisMap
+
+
+def upsample_align_corners(field: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Bilinear resize of (C, h, w) to (C, H, W) with corner pixels aligned: the numpy twin
+    of ONNX Resize(mode=linear, coordinate_transformation_mode=align_corners)."""
+    out = field.astype(np.float32)
+    for axis, n in ((1, size[0]), (2, size[1])):
+        m = out.shape[axis]
+        if m == n:
+            continue
+        x = np.arange(n) * ((m - 1) / (n - 1)) if n > 1 and m > 1 else np.zeros(n)
+        i0 = np.clip(np.floor(x).astype(int), 0, m - 1)
+        i1 = np.minimum(i0 + 1, m - 1)
+        w = (x - i0).astype(np.float32)
+        shape = [1, 1, 1]
+        shape[axis] = n
+        w = w.reshape(shape)
+        out = np.take(out, i0, axis=axis) * (1 - w) + np.take(out, i1, axis=axis) * w
+    return out
+
+
+@dataclass(frozen=True)
+class LayerOffsets:
+    """Offsets of one layer, stored as a coarse field.
+
+    `coarse` is (2 * kh * kw, hc, wc) float32 at output positions linspace(0, H - 1, hc) x
+    linspace(0, W - 1, wc); `dense()` (or ONNX Resize, linear, align_corners) gives the
+    (2 * kh * kw, H, W) field: per tap t = i * kw + j the pair (dy, dx) in input-feature
+    pixels (ONNX DeformConv layout, batch axis left out). With step 1 the coarse field is
+    the dense one.
+    """
+
+    coarse: np.ndarray
+    out_size: tuple[int, int]
+    step: int  # output pixels between coarse nodes (1 = dense)
+    fallback: float  # share of evaluated locations that kept the regular kernel
+    max_abs: float  # largest offset component, input-feature pixels
+    interp_error: float  # largest interpolation error measured at cell centres
+    pole_error: float = 0.0  # the same, inside the pole margins (not held to the tolerance)
+
+    def dense(self) -> np.ndarray:
+        return upsample_align_corners(self.coarse, self.out_size)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """The dense field (2 * kh * kw, H, W) float32."""
+        return self.dense()
+
+
+def _centres(geom: ConvGeometry, oy: np.ndarray, ox: np.ndarray):
+    """Footprint centres of output positions oy x ox: input-feature (fx, fy) grids and the
+    image pixels (len(oy), len(ox), 2) they sit at."""
+    kh, kw = geom.kernel
+    (sh, sw), (dh, dw) = geom.stride, geom.dilation
+    fy = np.asarray(oy, dtype=np.float64) * sh - geom.pads[0] + dh * (kh - 1) / 2
+    fx = np.asarray(ox, dtype=np.float64) * sw - geom.pads[1] + dw * (kw - 1) / 2
+    gx, gy = np.meshgrid(fx, fy)
+    uv = np.stack([geom.map_x.scale * gx + geom.map_x.shift,
+                   geom.map_y.scale * gy + geom.map_y.shift], -1)
+    return gx, gy, uv
+
+
+def field_at(camera: Camera, geom: ConvGeometry, oy: np.ndarray, ox: np.ndarray,
+             scale: float = 1.0, orientation: str = "up") -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (2 * kh * kw, len(oy), len(ox)) float64 at (possibly fractional) output
+    positions oy x ox, and where the rectified kernel was valid (len(oy), len(ox))."""
+    kh, kw = geom.kernel
+    gx, gy, uv = _centres(geom, oy, ox)
+    sy, sx = geom.map_y.scale, geom.map_x.scale
+    pts, valid = sample_points(camera, uv, (kh, kw), spacing=(sy, sx), dilation=geom.dilation,
+                               scale=scale, orientation=orientation, return_valid=True)
+    rel = _regular_offsets((kh, kw), (1.0, 1.0), geom.dilation)
+    dx = (pts[..., 0] - geom.map_x.shift) / sx - (gx[..., None, None] + rel[..., 0])
+    dy = (pts[..., 1] - geom.map_y.shift) / sy - (gy[..., None, None] + rel[..., 1])
+    off = np.where(valid[..., None, None, None], np.stack([dy, dx], axis=-1), 0.0)
+    off = off.reshape(*gx.shape, kh * kw * 2).transpose(2, 0, 1)
+    return off, valid
+
+
+def _nodes(n: int, step: int) -> np.ndarray:
+    return np.linspace(0.0, n - 1, -(-(n - 1) // step) + 1) if n > 1 else np.zeros(1)
+
+
+def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
+                  orientation: str = "up", tolerance: float = 0.01, max_step: int = 16,
+                  pole_margin_deg: float = POLE_MARGIN_DEG) -> LayerOffsets:
+    """The offsets of a conv layer, from the layer's own footprint in the image.
+
+    Evaluated on a coarse grid of output positions and interpolated bilinearly: the step
+    starts at `max_step` output pixels and halves until the interpolation error at every cell
+    centre is within `tolerance` input-feature pixels. Not counted: cells touching a
+    fallback location (there the field blends rectified and regular kernels) and, with the
+    "up" orientation, cells within `pole_margin_deg` of the up/down poles, where the kernel
+    orientation turns a full circle around the pole (a singularity no finite sampling
+    follows; its error is reported as `pole_error`). `tolerance=0` computes the dense field.
+    """
+    ho, wo = geom.out_size
+    step = max(1, int(max_step)) if tolerance > 0 else 1
+    while True:
+        ny, nx = _nodes(ho, step), _nodes(wo, step)
+        coarse, valid = field_at(camera, geom, ny, nx, scale, orientation)
+        if step == 1 or (len(ny) == ho and len(nx) == wo):
+            err = pole_err = 0.0
+            break
+        cy = (ny[:-1] + ny[1:]) / 2 if len(ny) > 1 else ny
+        cx = (nx[:-1] + nx[1:]) / 2 if len(nx) > 1 else nx
+        exact, v_c = field_at(camera, geom, cy, cx, scale, orientation)
+        diff = np.abs(exact - _cell_centres(coarse)).max(axis=0)
+        ok = v_c & _cell_all(valid)
+        near_pole = np.zeros_like(ok)
+        if orientation == "up" and pole_margin_deg > 0:
+            rays, _ = camera.unproject(_centres(geom, cy, cx)[2])
+            with np.errstate(invalid="ignore"):
+                cos_up = np.abs(rays @ camera.up)
+            near_pole = cos_up > np.cos(np.radians(pole_margin_deg))
+        err = float(diff[ok & ~near_pole].max()) if (ok & ~near_pole).any() else 0.0
+        pole_err = float(diff[ok & near_pole].max()) if (ok & near_pole).any() else 0.0
+        if err <= tolerance:
+            break
+        step //= 2
+    coarse32 = coarse.astype(np.float32)
+    return LayerOffsets(coarse=np.ascontiguousarray(coarse32), out_size=(ho, wo), step=step,
+                        fallback=float((~valid).mean()),
+                        max_abs=float(np.abs(coarse32).max()) if coarse32.size else 0.0,
+                        interp_error=err, pole_error=pole_err)
+
+
+def _cell_centres(f: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of (C, h, w) at the centres of its (h-1) x (w-1) cells."""
+    if f.shape[1] > 1:
+        f = (f[:, :-1] + f[:, 1:]) / 2
+    if f.shape[2] > 1:
+        f = (f[:, :, :-1] + f[:, :, 1:]) / 2
+    return f
+
+
+def _cell_all(valid: np.ndarray) -> np.ndarray:
+    """True for cells whose corner nodes are all valid."""
+    if valid.shape[0] > 1:
+        valid = valid[:-1] & valid[1:]
+    if valid.shape[1] > 1:
+        valid = valid[:, :-1] & valid[:, 1:]
+    return valid

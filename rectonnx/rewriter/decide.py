@@ -1,0 +1,142 @@
+"""One decision ladder for every operator kind the pass rectifies: each candidate node gets a
+`Plan` (rectify it) or a `Skip` (why not), before anything in the graph changes.
+
+The ladder, the same for Conv, MaxPool / AveragePool, ConvTranspose and Resize / Upsample:
+  kind not in `ops`, another domain,
+  or not a 2D operator                 -> not a candidate (no report entry)
+  kernel 1x1                           -> skip "1x1"
+  not selected (--include/--exclude)   -> skip "not selected"
+  weight not constant                  -> skip, with a warning
+  input's place unknown (Untraced)     -> RectonnxError naming the node and the cause
+  input no longer an image (Stopped)   -> skip, with a warning
+  input not from the image             -> skip
+  input spatially constant             -> skip
+  sizes not static, not float32        -> RectonnxError
+  --no-depthwise and depthwise (Conv)  -> skip
+then the kind's own conditions (an Indices output in use, a Resize that is not a nearest
+integer upsample, ...) are skips of the lowering (lower.py), and --min-offset is decided
+once the offsets are known.
+"""
+
+from __future__ import annotations
+
+import ast
+import warnings
+from dataclasses import dataclass
+
+import onnx_ir as ir
+
+from ..errors import RectonnxError
+from ..geometry.maps import SpatialMap, Stopped, Untraced
+from ..graph.nodes import Shapes, spatial_shape, weight_shape
+from ..settings import Settings
+
+KINDS = {"Conv": "conv", "MaxPool": "pool", "AveragePool": "pool",
+         "ConvTranspose": "convtranspose", "Resize": "resize", "Upsample": "resize"}
+
+
+@dataclass(frozen=True)
+class Skip:
+    """The node stays as it is, for `reason` (shown in the per-layer table)."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The node is rectified: its kind and the place of its input in the image."""
+
+    kind: str
+    map: SpatialMap
+
+
+def kind_of(node: ir.Node, ops: tuple[str, ...], shapes: Shapes) -> str | None:
+    """The node's kind if the pass is to consider it: its kind is in `ops` and it is a 2D
+    operator (1D and 3D ones are left alone: only 2D images are rectified); else None."""
+    if node.domain not in ("", "ai.onnx"):
+        return None
+    kind = KINDS.get(node.op_type)
+    if kind not in ops:
+        return None
+    if kind in ("conv", "convtranspose"):
+        s = weight_shape(shapes, node.inputs[1])
+    else:
+        s = shapes.get(node.inputs[0].name) if node.inputs and node.inputs[0] is not None \
+            else None
+    return kind if s is not None and len(s) == 4 else None
+
+
+def module_path(node: ir.Node) -> str:
+    """The torch module that a dynamo-exported node came from ('backbone.layer1.0.conv1'),
+    from the exporter's `pkg.torch.onnx.name_scopes` metadata; '' when there is none."""
+    text = node.metadata_props.get("pkg.torch.onnx.name_scopes")
+    if not text:
+        return ""
+    try:
+        scopes = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return ""
+    # the scopes are the module path from the root, then the op's own fx name
+    mods = [s for s in scopes[:-1] if isinstance(s, str) and s]
+    return mods[-1] if mods else ""
+
+
+def _depthwise(group: int, wshape) -> bool:
+    """One input channel per group, more than one group (a Conv on a 1-channel input is
+    an ordinary Conv)."""
+    return group > 1 and wshape[1] == 1
+
+
+def _kernel(node: ir.Node, shapes: Shapes) -> tuple[int, ...] | None:
+    """The spatial kernel of a windowed node (None for Resize, or when unknown)."""
+    if node.op_type in ("Conv", "ConvTranspose"):
+        ws = weight_shape(shapes, node.inputs[1])
+        k = node.attributes.get("kernel_shape")
+        return tuple(k.as_ints()) if k is not None else (tuple(ws[2:]) if ws else None)
+    if node.op_type in ("MaxPool", "AveragePool"):
+        k = node.attributes.get("kernel_shape")
+        return tuple(k.as_ints()) if k is not None else None
+    return None
+
+
+def _warn(node: ir.Node, text: str) -> None:
+    warnings.warn(f"{node.op_type} '{node.name}' left as it is: {text}", stacklevel=3)
+
+
+def decide(node: ir.Node, kind: str, maps: dict, shapes: Shapes, graph_inputs: set[str],
+           settings: Settings) -> Plan | Skip:
+    """The ladder of the module docstring for one candidate node of `kind`."""
+    x = node.inputs[0]
+    if _kernel(node, shapes) == (1, 1):
+        return Skip("1x1")
+    if not settings.selected(node.name or "", module_path(node)):
+        return Skip("not selected")
+    if kind in ("conv", "convtranspose"):
+        w = node.inputs[1]
+        if ir.convenience.get_const_tensor(w) is None or w.name in graph_inputs:
+            _warn(node, "its weight is not a constant")
+            return Skip("weight is not a constant")
+    m = maps.get(x.name) if x is not None else None
+    if isinstance(m, Untraced):
+        raise RectonnxError(
+            f"{node.op_type} '{node.name}' reads a tensor whose place in the image is unknown: "
+            f"node '{m.node}' ({m.op}): {m.why}. Exclude this node with --exclude, or "
+            "report the model")
+    if isinstance(m, Stopped):
+        _warn(node, f"its input comes through node '{m.node}' ({m.op}), after which rectonnx "
+                    "does not follow the image")
+        return Skip(f"input is no longer an image after node '{m.node}' ({m.op})")
+    if m is None:
+        return Skip("input does not come from the image")
+    if not isinstance(m, SpatialMap):
+        return Skip("input is spatially constant")
+    if spatial_shape(shapes, node.outputs[0]) is None or spatial_shape(shapes, x) is None:
+        raise RectonnxError(f"{node.op_type} '{node.name}': input or output size could not "
+                            "be inferred")
+    if x.dtype not in (ir.DataType.FLOAT, None):
+        raise RectonnxError(f"{node.op_type} '{node.name}': input type {x.dtype} is not "
+                            "supported (float32 only)")
+    if kind == "conv" and not settings.depthwise and _depthwise(
+            node.attributes.get_int("group", 1), weight_shape(shapes, node.inputs[1])):
+        return Skip("depthwise (kept: depthwise=False)")
+    return Plan(kind, m)

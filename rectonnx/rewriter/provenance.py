@@ -1,0 +1,60 @@
+"""What a rewritten model says about itself: the rectonnx version, the calibration's hash,
+the settings (rectonnx.settings, see settings.py) and the counts, in its metadata; and the
+reading of them back for `check` and `info`."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import onnx
+import onnx_ir as ir
+
+from ..cameras import Camera
+from ..errors import RectonnxError
+from ..settings import Settings
+from ..version import __version__
+
+SETTINGS_KEY = "rectonnx.settings"
+CALIBRATION_KEY = "rectonnx.calibration_sha256"
+
+
+def calibration_hash(camera: Camera) -> str:
+    """sha256 of the camera's canonical description (stable across file formats)."""
+    text = json.dumps(camera.describe(), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def record(model: ir.Model, settings: Settings, camera: Camera, converted_layers: int,
+           converted_ops: int) -> str:
+    """Write the provenance entries into `model`'s metadata; returns the settings JSON.
+    `camera` is the camera as the network sees it (cropped and resized)."""
+    text = settings.to_metadata((camera.height, camera.width), camera.model)
+    model.metadata_props["rectonnx.version"] = __version__
+    model.metadata_props[CALIBRATION_KEY] = calibration_hash(camera)
+    model.metadata_props[SETTINGS_KEY] = text
+    model.metadata_props["rectonnx.converted_layers"] = str(converted_layers)
+    model.metadata_props["rectonnx.converted_ops"] = str(converted_ops)
+    return text
+
+
+def metadata(model: onnx.ModelProto) -> dict[str, str]:
+    return {p.key: p.value for p in model.metadata_props}
+
+
+def is_rewritten(model: onnx.ModelProto | ir.Model) -> bool:
+    """Whether the model was written by `rectonnx rewrite` (its metadata says so)."""
+    props = model.metadata_props if isinstance(model, ir.Model) else metadata(model)
+    return SETTINGS_KEY in props
+
+
+def read(model: onnx.ModelProto, where: str = "model") -> tuple[Settings, tuple[int, int], str]:
+    """(settings, input size (H, W), calibration sha256) recorded in a rewritten model; a
+    RectonnxError naming the field when the metadata is missing or not what rewrite
+    writes."""
+    meta = metadata(model)
+    if SETTINGS_KEY not in meta:
+        raise RectonnxError(f"{where}: has no rectonnx metadata; it was not written by "
+                            "rectonnx rewrite")
+    settings, size = Settings.from_metadata(meta[SETTINGS_KEY], f"{where}: {SETTINGS_KEY}")
+    return settings, size, meta.get(CALIBRATION_KEY, "")

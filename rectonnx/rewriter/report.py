@@ -1,0 +1,59 @@
+"""What the pass did, per node: the report `rewrite` fills, `info` prints and `--json`
+serialises (docs/rewrite_summary.schema.json)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class LayerReport:
+    """What the pass did to one Conv node."""
+
+    name: str
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+    dilation: tuple[int, int]
+    input_scale: tuple[float, float]
+    converted: bool
+    reason: str = ""
+    max_offset: float = 0.0
+    fallback: int = 0
+    formulation: str = "Conv"
+    offsets: str = ""
+    offsets_step: int = 0  # output pixels between stored offset nodes (1 = dense)
+    interp_error: float = 0.0  # measured interpolation error, input-feature pixels
+
+
+@dataclass
+class OpReport:
+    """What the pass did to one pooling / ConvTranspose / Resize node."""
+
+    op: str
+    name: str
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+    input_scale: tuple[float, float]
+    converted: bool
+    reason: str = ""
+    formulation: str = ""
+    max_offset: float = 0.0  # largest offset component, pixels of the map the taps read
+    fallback: float = 0.0  # share of locations that kept the regular window
+    fan_in: int = 0  # input values read per output value
+
+
+@dataclass
+class Report:
+    """The pass's summary: one entry per Conv node, plus the settings used."""
+
+    layers: list[LayerReport] = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+    ops: list[OpReport] = field(default_factory=list)  # pooling / ConvTranspose / Resize
+
+    @property
+    def converted(self) -> list[LayerReport]:
+        return [r for r in self.layers if r.converted]
+
+    def as_dict(self) -> dict:
+        return {"settings": self.settings, "layers": [asdict(r) for r in self.layers],
+                "ops": [asdict(r) for r in self.ops]}

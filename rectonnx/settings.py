@@ -1,0 +1,235 @@
+"""Every knob of a rewrite in one place: its default, its check, its metadata form.
+
+`Settings` is what `rewrite`, the torch reference and `check` share. A rewritten model
+records them (with the input size and camera model) as JSON in its `rectonnx.settings`
+metadata; `Settings.from_metadata` reads them back with the same checks as the API, so a
+tampered or older file gives one clear error naming the field, and `check` reproduces a
+rewrite from the file alone (the crop and the up direction included). Keys missing from an
+older file take the behaviour of the release that wrote it (`ops`: Convs only).
+
+The selection rule (`selected`) lives here too: --include / --exclude are searched in every
+name a layer is known by (the ONNX node name and the torch module path the exporter
+recorded; in the reference, the module path or the fx node name).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from .cameras import Camera
+from .errors import RectonnxError
+from .geometry.kernels import ORIENTATIONS
+from .geometry.sampling import (
+    DEFAULT_POOL_SAMPLING,
+    DEFAULT_TRANSPOSE_FORM,
+    DEFAULT_UPSAMPLE_ANCHOR,
+    POOL_SAMPLINGS,
+    TRANSPOSE_FORMS,
+    UPSAMPLE_ANCHORS,
+)
+
+OP_KINDS = ("conv", "pool", "convtranspose", "resize")
+DEFAULT_OPS = ("conv", "convtranspose", "resize")  # measured: docs/spatial_ops.md
+# "mix+sample" (graph/emit.py): outputs / inputs at or below which it is used, and the
+# largest mixed tensor it may make (FCN-ResNet50's head at 966x1280, 357 MB, gained
+# nothing in the whole network and grew the session's peak memory by 165 MB)
+DEFAULT_MIXED_MAX_RATIO = 0.25
+DEFAULT_MIXED_MAX_BYTES = 256 * 2 ** 20
+LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
+
+
+def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
+    """The operator kinds to rectify, from 'conv,pool' / 'all' / an iterable of kinds."""
+    if ops is None:
+        return DEFAULT_OPS
+    if isinstance(ops, str):
+        items = [s.strip() for s in ops.split(",")]
+    elif isinstance(ops, Iterable) and all(isinstance(s, str) for s in ops):
+        items = [s.strip() for s in ops]
+    else:
+        raise RectonnxError(f"--ops: expected operator kinds ({', '.join(OP_KINDS)}), got "
+                            f"{ops!r}")
+    items = [s for s in items if s]
+    if "all" in items:
+        if items != ["all"]:
+            raise RectonnxError(f"--ops: 'all' stands alone (it means {', '.join(OP_KINDS)}); "
+                                f"got {','.join(items)}")
+        return OP_KINDS
+    bad = [s for s in items if s not in OP_KINDS]
+    if bad:
+        raise RectonnxError(f"--ops: unknown operator kind(s) {bad}; choose from "
+                            f"{', '.join(OP_KINDS)}, or 'all' alone")
+    return tuple(k for k in OP_KINDS if k in items)
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _regex(v: Any, what: str) -> str | None:
+    if v is None:
+        return None
+    if not isinstance(v, str):
+        raise RectonnxError(f"{what}: expected a regular expression (a string), got {v!r}")
+    try:
+        re.compile(v)
+    except re.error as e:
+        raise RectonnxError(f"{what}: invalid regular expression '{v}': {e}") from e
+    return v
+
+
+def _choice(v: Any, choices: tuple[str, ...], what: str) -> str:
+    if v not in choices:
+        raise RectonnxError(f"{what} must be one of {choices}, got {v!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The knobs of one rewrite (README: The command line). Construct with keywords;
+    `checked()` validates and normalises them (rewrite does it for you)."""
+
+    include: str | None = None  # regular expression on layer names (`selected`)
+    exclude: str | None = None
+    orientation: str = "up"  # kernel rows along the camera's up, or the image's x
+    scale: float = 1.0  # rectified kernel size relative to the measured tap spacing
+    ops: tuple[str, ...] = DEFAULT_OPS  # operator kinds rectified (OP_KINDS)
+    min_offset: float = 0.0  # keep Convs whose largest offset is below this (px)
+    depthwise: bool = True  # False: keep depthwise Convs
+    crop: tuple[int, int, int, int] | None = None  # x, y, w, h of the calibrated image
+    up: tuple[float, float, float] | None = None  # the world's up in the camera frame
+    pool_sampling: str = DEFAULT_POOL_SAMPLING  # rectified pooling taps: round / bilinear
+    transpose_form: str = DEFAULT_TRANSPOSE_FORM  # rectified ConvTranspose form
+    upsample_anchor: str = DEFAULT_UPSAMPLE_ANCHOR  # rectified nearest Resize anchor
+    mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
+    mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
+    # not a knob: filled in by `checked`, so equal settings compare equal
+    _checked: bool = field(default=False, repr=False, compare=False)
+
+    @classmethod
+    def build(cls, settings: Settings | None = None, **knobs: Any) -> Settings:
+        """`settings` (default: all defaults) with `knobs` replacing fields, checked."""
+        names = {f.name for f in fields(cls) if not f.name.startswith("_")}
+        bad = sorted(set(knobs) - names)
+        if bad:
+            raise RectonnxError(f"unknown setting(s) {bad}; the settings are "
+                                f"{', '.join(sorted(names))}")
+        base = settings if settings is not None else cls()
+        return replace(base, **knobs).checked()
+
+    def checked(self) -> Settings:
+        """These settings validated, with numbers and tuples in canonical form."""
+        if self._checked:
+            return self
+        if not (_number(self.scale) and self.scale > 0):
+            raise RectonnxError(f"scale must be a positive number, got {self.scale!r}")
+        if not (_number(self.min_offset) and self.min_offset >= 0):
+            raise RectonnxError(f"min_offset must be a number >= 0, got {self.min_offset!r}")
+        if not isinstance(self.depthwise, bool):
+            raise RectonnxError(f"depthwise must be true or false, got {self.depthwise!r}")
+        if not (_number(self.mixed_max_ratio) and self.mixed_max_ratio >= 0):
+            raise RectonnxError(f"mixed_max_ratio must be a number >= 0, got "
+                                f"{self.mixed_max_ratio!r}")
+        if not (isinstance(self.mixed_max_bytes, int) and not isinstance(
+                self.mixed_max_bytes, bool) and self.mixed_max_bytes >= 0):
+            raise RectonnxError(f"mixed_max_bytes must be an integer >= 0, got "
+                                f"{self.mixed_max_bytes!r}")
+        crop = self.crop
+        if crop is not None:
+            if not (isinstance(crop, list | tuple) and len(crop) == 4 and all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in crop)
+                    and min(crop[:2]) >= 0 and min(crop[2:]) > 0):
+                raise RectonnxError(f"crop must be four integers X,Y,W,H (W, H > 0), got "
+                                    f"{crop!r}")
+            crop = tuple(int(v) for v in crop)
+        up = self.up
+        if up is not None:
+            if not (isinstance(up, list | tuple) and len(up) == 3 and all(map(_number, up))):
+                raise RectonnxError(f"up must be three finite numbers X,Y,Z, got {up!r}")
+            norm = math.hypot(*(float(v) for v in up))
+            if not (math.isfinite(norm) and norm > 0):
+                raise RectonnxError(f"up must be a non-zero direction, got {up!r}")
+            up = tuple(float(v) for v in up)
+        return replace(
+            self, include=_regex(self.include, "--include"),
+            exclude=_regex(self.exclude, "--exclude"),
+            orientation=_choice(self.orientation, ORIENTATIONS, "orientation"),
+            scale=float(self.scale), ops=parse_ops(self.ops), min_offset=float(self.min_offset),
+            crop=crop, up=up,
+            pool_sampling=_choice(self.pool_sampling, POOL_SAMPLINGS, "pool_sampling"),
+            transpose_form=_choice(self.transpose_form, TRANSPOSE_FORMS, "transpose_form"),
+            upsample_anchor=_choice(self.upsample_anchor, UPSAMPLE_ANCHORS, "upsample_anchor"),
+            mixed_max_ratio=float(self.mixed_max_ratio), _checked=True)
+
+    def as_dict(self) -> dict:
+        """The knobs as JSON-ready values (what the metadata and `--json` record)."""
+        d = {k: v for k, v in asdict(self).items() if not k.startswith("_")}
+        for k in ("ops", "crop", "up"):
+            if d[k] is not None:
+                d[k] = list(d[k])
+        return d
+
+    def network_camera(self, camera: Camera, input_size: tuple[int, int] | None) -> Camera:
+        """The camera as the network sees it: the up direction and the crop applied, then
+        resized to `input_size` (H, W) when given."""
+        if self.up is not None:
+            camera = camera.with_up(np.asarray(self.up))
+        if self.crop is not None:
+            camera = camera.cropped(*self.crop)
+        if input_size is not None:
+            camera = camera.resized(int(input_size[1]), int(input_size[0]))
+        return camera
+
+    def selected(self, *names: str) -> bool:
+        """--include / --exclude: a layer is selected when `include` is found (re.search) in
+        one of its non-empty names and `exclude` in none of them."""
+        keys = [n for n in names if n]
+        if self.include is not None and not any(re.search(self.include, k) for k in keys):
+            return False
+        return not (self.exclude is not None and any(re.search(self.exclude, k) for k in keys))
+
+    # ---------------------------------------------------------------- the model's metadata
+
+    def to_metadata(self, input_size: tuple[int, int], camera_model: str) -> str:
+        """The `rectonnx.settings` JSON: these settings, the network's input size (W, H, as
+        the camera was resized) and the camera model."""
+        h, w = input_size
+        return json.dumps({**self.as_dict(), "input_size": [w, h],
+                           "camera_model": camera_model}, sort_keys=True)
+
+    @classmethod
+    def from_metadata(cls, text: str, where: str = "rectonnx.settings"
+                      ) -> tuple[Settings, tuple[int, int]]:
+        """(settings, input size (H, W)) from a `rectonnx.settings` JSON string; a
+        RectonnxError naming the field for anything that is not what rewrite writes."""
+        try:
+            doc = json.loads(text)
+        except ValueError as e:
+            raise RectonnxError(f"{where}: not JSON ({e})") from e
+        if not isinstance(doc, dict):
+            raise RectonnxError(f"{where}: expected a JSON object, got {type(doc).__name__}")
+        size = doc.get("input_size")
+        if not (isinstance(size, list) and len(size) == 2 and all(
+                isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+            raise RectonnxError(f"{where}: field 'input_size': expected [width, height], two "
+                                f"positive integers, got {size!r}")
+        names = {f.name for f in fields(cls) if not f.name.startswith("_")}
+        knobs = {k: v for k, v in doc.items() if k in names}
+        knobs.setdefault("ops", list(LEGACY_OPS))
+        unknown = sorted(set(doc) - names - {"input_size", "camera_model"})
+        if unknown:
+            raise RectonnxError(f"{where}: unknown field(s) {unknown}; was it written by a "
+                                "newer rectonnx?")
+        for k, v in knobs.items():
+            try:
+                cls.build(**{k: v})
+            except RectonnxError as e:
+                raise RectonnxError(f"{where}: field '{k}': {e}") from e
+        return cls.build(**knobs), (int(size[1]), int(size[0]))
