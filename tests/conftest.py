@@ -59,3 +59,14 @@ def run_ort(model, feeds: dict) -> list[np.ndarray]:
     sess = ort.InferenceSession(data if isinstance(data, bytes) else str(data),
                                 providers=["CPUExecutionProvider"])
     return sess.run(None, feeds)
+
+
+FOLDERS = ("cameras", "geometry", "graph", "rewriter", "reference", "verify", "cli", "tools")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Markers follow the folders: tests/geometry/... is `-m geometry`, and so on."""
+    for item in items:
+        rel = Path(str(item.fspath)).resolve().relative_to(ROOT / "tests")
+        if len(rel.parts) > 1 and rel.parts[0] in FOLDERS:
+            item.add_marker(getattr(pytest.mark, rel.parts[0]))

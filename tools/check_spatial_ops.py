@@ -1,5 +1,5 @@
 """Observed errors of the rectified pooling / ConvTranspose / Resize forms (the numbers behind
-tests/test_spatial_ops.py's pass/fail bounds).
+tests/rewriter/test_spatial_ops.py's pass/fail bounds).
 
     PYTHONPATH=. python tools/check_spatial_ops.py
 

@@ -131,8 +131,9 @@ def decide(node: ir.Node, kind: str, maps: dict, shapes: Shapes, graph_inputs: s
     if not isinstance(m, SpatialMap):
         return Skip("input is spatially constant")
     if spatial_shape(shapes, node.outputs[0]) is None or spatial_shape(shapes, x) is None:
-        raise RectonnxError(f"{node.op_type} '{node.name}': input or output size could not "
-                            "be inferred")
+        raise RectonnxError(f"{node.op_type} '{node.name}': its input or output size could "
+                            "not be inferred (rectonnx needs static sizes); check --input-size, "
+                            "or exclude it with --exclude")
     if x.dtype not in (ir.DataType.FLOAT, None):
         raise RectonnxError(f"{node.op_type} '{node.name}': input type {x.dtype} is not "
                             "supported (float32 only)")

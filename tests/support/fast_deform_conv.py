@@ -3,7 +3,7 @@
 onnx's own reference DeformConv loops in Python over every (batch, output channel, input
 channel, output pixel), hours for a real detector. This one follows the same definition
 (bilinear sampling at pixel coordinates, zero outside the input, per-tap weights, groups,
-offset groups, optional mask) with the loops over taps only; tests/test_ppocr.py checks it
+offset groups, optional mask) with the loops over taps only; tests/reference/test_ppocr.py checks it
 against onnx's own on small random cases before using it on a whole model.
 """
 

@@ -15,7 +15,7 @@ import rectonnx
 from rectonnx.cli import main
 from rectonnx.files import save_model
 
-from .conftest import FIXTURES, run_ort
+from tests.conftest import FIXTURES, run_ort
 
 MODEL = FIXTURES / "tiny_fcn.onnx"
 CALIB = FIXTURES / "woodscape_front_FV.json"

@@ -25,7 +25,7 @@ from rectonnx.geometry.maps import SpatialMap
 from rectonnx.graph.prepare import infer_shapes
 from rectonnx.graph.trace import trace
 
-from .conftest import auto_pads
+from tests.conftest import auto_pads
 
 H, W = 23, 29
 

@@ -24,8 +24,8 @@ from onnx.reference import ReferenceEvaluator
 
 from rectonnx import Report, rewrite
 
-from .conftest import run_ort
-from .fast_deform_conv import DeformConv
+from tests.conftest import run_ort
+from tests.support.fast_deform_conv import DeformConv
 
 MODEL = Path(rapidocr_onnxruntime.__file__).parent / "models" / "ch_PP-OCRv4_det_infer.onnx"
 

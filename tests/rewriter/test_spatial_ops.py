@@ -39,7 +39,7 @@ from rectonnx.reference.ops import RectWindow2d
 from rectonnx.rewriter.lower import resize_plan
 from rectonnx.settings import parse_ops
 
-from .conftest import WOODSCAPE, relative_error, run_ort
+from tests.conftest import WOODSCAPE, relative_error, run_ort
 
 TOL = 1e-4
 H, W = 48, 64
@@ -353,7 +353,7 @@ def exported(tmp_path_factory):
 
 @pytest.mark.parametrize("kind", [*MODELS, "pool-bilinear", "resize-block", "convtranspose-push",
                                   "convtranspose-splat", "convtranspose-nearest"])
-def test_rewrite_matches_torch_reference(kind, exported, small_camera, monkeypatch):
+def test_rewrite_matches_torch_reference(kind, exported, small_camera):
     """Conv + each operator kind on the real WoodScape camera at 64x48: onnxruntime equals
     rectify_module with the same ops within 1e-4 of the output's scale; every node of that
     kind was converted and is listed in the report; and the new forms change the output by
@@ -363,25 +363,23 @@ def test_rewrite_matches_torch_reference(kind, exported, small_camera, monkeypat
     replicated blocks); 'convtranspose-push' / '-splat' / '-nearest' (the adjoint of the
     rectified Conv / push normalised by its density / the nearest painted tap, only where
     kernel == stride: DeconvNet's d1, its other layers fall back to pull)."""
+    knobs = {}  # the alternative forms are settings, given to the pass and the reference
     if kind == "pool-bilinear":
-        monkeypatch.setattr("rectonnx.spatial_ops.POOL_SAMPLING", "bilinear")
-        kind = "pool"
+        knobs, kind = {"pool_sampling": "bilinear"}, "pool"
     if kind == "resize-block":
-        monkeypatch.setattr("rectonnx.spatial_ops.UPSAMPLE_ANCHOR", "block")
-        kind = "resize"
+        knobs, kind = {"upsample_anchor": "block"}, "resize"
     if kind.startswith("convtranspose-"):
-        monkeypatch.setattr("rectonnx.spatial_ops.TRANSPOSE_FORM", kind.split("-")[1])
-        kind = "convtranspose"
+        knobs, kind = {"transpose_form": kind.split("-")[1]}, "convtranspose"
     net, model, x = exported[kind]
     report = Report()
     ops = ("conv", kind)
-    rewritten = rewrite(model, small_camera, ops=ops, report=report)
+    rewritten = rewrite(model, small_camera, ops=ops, report=report, **knobs)
     onnx.checker.check_model(rewritten)
     ours = run_ort(rewritten, {model.graph.input[0].name: x.numpy()})[0]
     conv_only = run_ort(rewrite(model, small_camera, ops="conv"),
                         {model.graph.input[0].name: x.numpy()})[0]
     with torch.no_grad():
-        ref = rectify_module(net, small_camera, ops=ops)(x).numpy()
+        ref = rectify_module(net, small_camera, ops=ops, **knobs)(x).numpy()
     assert ours.shape == ref.shape
     assert relative_error(ours, ref) <= TOL
     assert relative_error(conv_only, ref) > 30 * TOL
@@ -390,6 +388,7 @@ def test_rewrite_matches_torch_reference(kind, exported, small_camera, monkeypat
     assert report.ops and all(r.converted for r in report.ops), report.ops
     assert sorted(r.op for r in report.ops) == expected
     assert report.settings["ops"] == list(ops)
+    assert all(report.settings[k] == v for k, v in knobs.items())
     assert all(r.max_offset > 0.1 for r in report.ops)
 
 

@@ -19,8 +19,8 @@ from rectonnx.cameras.formats.native import dumps
 from rectonnx.cli import main
 from rectonnx.errors import RectonnxError
 
-from .conftest import CALIB, ROOT
-from .test_cameras import angle
+from tests.conftest import CALIB, ROOT
+from tests.cameras.test_cameras import angle
 
 DATA = ROOT / "tests" / "data"
 B, K, OC, W = CALIB / "basalt", CALIB / "kalibr", CALIB / "ocamcalib", CALIB / "woodscape"

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from . import zoo
+from tests.support import zoo
 
 SMALL = (161, 224)
 SLOW_SIZE = (241, 320)

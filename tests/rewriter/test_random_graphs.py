@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import pytest
 
-from . import random_cnn
+from tests.support import random_cnn
 
 DEFAULT_SEEDS = [*range(15), 164]
 SLOW_SEEDS = range(200)

@@ -16,7 +16,7 @@ from onnx import TensorProto, helper
 from rectonnx import RectonnxError, Report, rewrite
 from rectonnx.cli import main
 
-from .conftest import run_ort
+from tests.conftest import run_ort
 
 H, W = 40, 53
 

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import rectonnx
 
-from .conftest import FIXTURES
+from tests.conftest import FIXTURES
 
 MODEL = FIXTURES / "tiny_fcn.onnx"
 CALIB = FIXTURES / "woodscape_front_FV.json"
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_rewrite_twice_gives_the_same_bytes(woodscape):

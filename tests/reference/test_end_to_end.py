@@ -14,7 +14,7 @@ import torchvision
 from rectonnx import Report, rewrite
 from rectonnx.reference import rectify_module
 
-from .conftest import randomize_batchnorm, relative_error, run_ort
+from tests.conftest import randomize_batchnorm, relative_error, run_ort
 
 H, W = 483, 640
 TOL = 1e-4

@@ -32,7 +32,7 @@ from rectonnx.cameras.registry import LENSES
 from rectonnx.cameras.unified import UnifiedLens
 from rectonnx.errors import RectonnxError
 
-from .conftest import CALIB, ROOT
+from tests.conftest import CALIB, ROOT
 
 DATA = ROOT / "tests" / "data"
 FILES = sorted(p for p in CALIB.glob("*/*") if p.suffix != ".md")

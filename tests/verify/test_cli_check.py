@@ -17,7 +17,7 @@ from onnx.reference import ReferenceEvaluator
 
 from rectonnx.verify import deform_conv
 
-from .conftest import run_ort
+from tests.conftest import run_ort
 
 CASES = [  # (C, OC, k, stride, pads, dilation, group, offset_group, mask, offset scale)
     (2, 3, (3, 3), (1, 1), (1, 1, 1, 1), (1, 1), 1, 1, False, 1.0),

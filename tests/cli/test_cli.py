@@ -17,9 +17,9 @@ from rectonnx.cli import main
 from rectonnx.cli.figures import decode_png, figure_size, footprints
 from rectonnx.cli.parser import build_parser
 
-from .conftest import FIXTURES, WOODSCAPE, run_ort
+from tests.conftest import FIXTURES, WOODSCAPE, run_ort
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MODEL = FIXTURES / "tiny_fcn.onnx"
 CALIB = FIXTURES / "woodscape_front_FV.json"
 
@@ -271,9 +271,10 @@ def test_internal_errors_are_one_line_exit_3_and_debug_shows_the_traceback(monke
         main(["rewrite", str(MODEL), str(CALIB), str(tmp_path / "o.onnx"), "--debug"])
 
 
-def test_up_flag_turns_the_kernels_and_check_needs_the_same_up(tmp_path, capsys):
+def test_up_flag_turns_the_kernels_and_check_reads_it_from_the_metadata(tmp_path, capsys):
     """--up replaces the calibration's up direction: the offsets change (kernels turn), the
-    calibration hash covers it, so `check` passes with the same --up and fails without."""
+    calibration hash covers it, and the settings record it, so `check` passes without --up
+    and with the same --up, and fails with another one."""
     plain, turned = tmp_path / "plain.onnx", tmp_path / "turned.onnx"
     size = ["--input-size", "160x121", "-q"]
     assert main(["rewrite", str(MODEL), str(CALIB), str(plain), *size]) == 0
@@ -290,4 +291,6 @@ def test_up_flag_turns_the_kernels_and_check_needs_the_same_up(tmp_path, capsys)
     code, _, err = run_cli(capsys, "check", MODEL, CALIB, turned, "--no-torch", "--up", "1,0,0")
     assert code == 0, err
     code, _, err = run_cli(capsys, "check", MODEL, CALIB, turned, "--no-torch")
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "check", MODEL, CALIB, turned, "--no-torch", "--up", "0,1,0")
     assert code == 1 and "calibration" in err

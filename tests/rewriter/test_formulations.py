@@ -19,7 +19,7 @@ from torch import nn
 from rectonnx import Report, rewrite
 from rectonnx.reference import rectify_module
 
-from .conftest import relative_error, run_ort
+from tests.conftest import relative_error, run_ort
 
 TOL = 1e-4
 H, W = 45, 60
@@ -92,13 +92,12 @@ def test_mix_and_sample_equals_the_torch_reference(case, cam):
     assert relative_error(net(x).detach().numpy(), ref) > 100 * TOL
 
 
-def test_mix_and_sample_equals_the_deformconv_form(cam, monkeypatch):
+def test_mix_and_sample_equals_the_deformconv_form(cam):
     """The same layer in both formulations: equal outputs in onnxruntime."""
     net = _torch(*CASES["3x3 dilated 2"])
     mixed = rewrite(_onnx(net, batch=1), cam)
-    monkeypatch.setattr("rectonnx.emit.MIXED_MAX_RATIO", 0.0)
     plain_rep = Report()
-    plain = rewrite(_onnx(net, batch=1), cam, report=plain_rep)
+    plain = rewrite(_onnx(net, batch=1), cam, report=plain_rep, mixed_max_ratio=0.0)
     assert {r.formulation for r in plain_rep.converted} == {"DeformConv"}
     x = np.random.default_rng(2).random((1, 3, H, W), dtype=np.float32)
     a, b = run_ort(mixed, {"x": x})[0], run_ort(plain, {"x": x})[0]
@@ -109,12 +108,11 @@ def test_mix_and_sample_equals_the_deformconv_form(cam, monkeypatch):
                                                  (16, 4, (0, 0), None), (16, 4, (1, 1), 1000)],
                          ids=["as many outputs", "a half", "output smaller",
                               "mixed tensor too large"])
-def test_convs_it_does_not_suit_keep_the_deformconv_form(cin, cout, pads, limit, cam,
-                                                          monkeypatch):
-    if limit is not None:  # 9 taps x 4 outputs x 45 x 60 x 4 bytes = 389 kB > 1000 bytes
-        monkeypatch.setattr("rectonnx.emit.MIXED_MAX_BYTES", limit)
+def test_convs_it_does_not_suit_keep_the_deformconv_form(cin, cout, pads, limit, cam):
+    # 9 taps x 4 outputs x 45 x 60 x 4 bytes = 389 kB > a limit of 1000 bytes
+    knobs = {} if limit is None else {"mixed_max_bytes": limit}
     rep = Report()
-    rewrite(_onnx(_torch(cin, cout, (3, 3), (1, 1), pads, True)), cam, report=rep)
+    rewrite(_onnx(_torch(cin, cout, (3, 3), (1, 1), pads, True)), cam, report=rep, **knobs)
     assert {r.name: r.formulation for r in rep.converted}["head"] == "DeformConv"
 
 

@@ -25,7 +25,7 @@ from rectonnx.graph.prepare import prepare
 from rectonnx.reference import rectify_module
 from rectonnx.rewriter.provenance import calibration_hash
 
-from .conftest import auto_pads, relative_error, run_ort
+from tests.conftest import auto_pads, relative_error, run_ort
 
 TOL = 1e-4
 H, W = 37, 50

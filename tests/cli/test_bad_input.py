@@ -24,7 +24,7 @@ from onnx import helper as H
 import rectonnx
 from rectonnx.cli import main
 
-from .conftest import FIXTURES, run_ort
+from tests.conftest import FIXTURES, run_ort
 
 MODEL = FIXTURES / "tiny_fcn.onnx"
 WOODSCAPE = FIXTURES / "woodscape_front_FV.json"
@@ -326,7 +326,8 @@ MODEL_ROWS = [
     ("empty-file", b"", "empty-file.onnx: not an ONNX model"),
     ("no-conv", _no_conv, "no Conv was rectified (0 Conv layers)"),
     ("only-1x1-conv", _only_1x1, "no Conv was rectified (1 Conv layer: 1x1)"),
-    ("dynamic-size-unfixable", _resize_dynamic, "node 'resize' (Resize): needs static"),
+    ("dynamic-size-unfixable", _resize_dynamic,
+     "Resize 'resize': its input or output size could not be inferred"),
     ("opset-not-upgradable", _bn_spatial0, "opset 7 could not be upgraded to 19"),
     ("opset-newer-than-onnx", lambda: _opset(99), "opset 99 is newer than this onnx"),
     ("custom-op-on-traced-path", _custom_op, "node 'warp' (com.acme::Warp): this op is not "
@@ -401,7 +402,7 @@ def test_non_constant_weight_is_a_warning_and_stays_conv(tmp_path, capsys):
     onnx.save(m, str(src))
     code, _, err = run_cli(capsys, "rewrite", src, WOODSCAPE, out, "--input-size", SMALL)
     assert code == 0
-    assert "warning: Conv 'conv_dynamic_w': its weight is not a constant" in err
+    assert "warning: Conv 'conv_dynamic_w' left as it is: its weight is not a constant" in err
     ops = {n.name: n.op_type for n in onnx.load(str(out)).graph.node}
     assert ops["conv"] == "DeformConv" and ops["conv_dynamic_w"] == "Conv"
 
@@ -467,7 +468,7 @@ def test_bad_usage_in_a_real_process(tmp_path):
                            "("], "invalid regular expression")):
         r = subprocess.run([sys.executable, "-m", "rectonnx", *argv], capture_output=True,
                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONPATH":
-                                                         str(Path(__file__).parents[1])})
+                                                         str(Path(__file__).parents[2])})
         assert r.returncode == 2, (argv, r.stderr)
         assert len(r.stderr.splitlines()) == 1 and needle in r.stderr, (argv, r.stderr)
         assert "Traceback" not in r.stderr and not (tmp_path / "o.onnx").exists()
@@ -480,7 +481,7 @@ def _fuzz_module():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("rectonnx_fuzz",
-                                                  Path(__file__).parents[1] / "tools" / "fuzz.py")
+                                                  Path(__file__).parents[2] / "tools" / "fuzz.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
