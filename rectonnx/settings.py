@@ -43,6 +43,9 @@ DEFAULT_OPS = ("conv", "convtranspose", "resize")  # measured: docs/spatial_ops.
 DEFAULT_MIXED_MAX_RATIO = 0.25
 DEFAULT_MIXED_MAX_BYTES = 256 * 2 ** 20
 LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
+# ONNX formulations of the rectified pooling and Resize (graph/emit_ops.py; ConvTranspose
+# has the two gather layouts only), measured against each other by tools/bench_ops.py
+OPS_FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -108,6 +111,7 @@ class Settings:
     pool_sampling: str = DEFAULT_POOL_SAMPLING  # rectified pooling taps: round / bilinear
     transpose_form: str = DEFAULT_TRANSPOSE_FORM  # rectified ConvTranspose form
     upsample_anchor: str = DEFAULT_UPSAMPLE_ANCHOR  # rectified nearest Resize anchor
+    ops_formulation: str = "deformconv"  # ONNX form of rectified pooling / Resize
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
     # not a knob: filled in by `checked`, so equal settings compare equal
@@ -166,6 +170,7 @@ class Settings:
             pool_sampling=_choice(self.pool_sampling, POOL_SAMPLINGS, "pool_sampling"),
             transpose_form=_choice(self.transpose_form, TRANSPOSE_FORMS, "transpose_form"),
             upsample_anchor=_choice(self.upsample_anchor, UPSAMPLE_ANCHORS, "upsample_anchor"),
+            ops_formulation=_choice(self.ops_formulation, OPS_FORMULATIONS, "ops_formulation"),
             mixed_max_ratio=float(self.mixed_max_ratio), _checked=True)
 
     def as_dict(self) -> dict:

@@ -26,7 +26,6 @@ import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 
@@ -165,12 +164,12 @@ def layer_costs(report, src: str, dst: str, orig_nodes: dict, rect_nodes: dict) 
     return sorted(rows, key=lambda r: -(r["rect_ms"] - r["orig_ms"]))
 
 
-VARIANTS = {  # name: rewrite() keyword arguments, and emit.MIXED_MAX_RATIO to use (None: as is)
-    "default": ({}, None),
-    "conv-only": ({"ops": "conv"}, None),
-    "no-depthwise": ({"depthwise": False}, None),
-    "conv-only,no-depthwise": ({"ops": "conv", "depthwise": False}, None),
-    "deformconv-only": ({}, 0.0),  # every rectified Conv a plain DeformConv (no mix+sample)
+VARIANTS = {  # name: rewrite() settings
+    "default": {},
+    "conv-only": {"ops": "conv"},
+    "no-depthwise": {"depthwise": False},
+    "conv-only,no-depthwise": {"ops": "conv", "depthwise": False},
+    "deformconv-only": {"mixed_max_ratio": 0.0},  # every rectified Conv a plain DeformConv
 }
 
 
@@ -181,7 +180,6 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     import onnx
 
     import rectonnx
-    import rectonnx.graph.emit as emit
 
     src = tmp / f"{name}_{h}x{w}.onnx"
     if name == "ppocr":
@@ -192,12 +190,10 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     built = []
     for v in variants:
         report = rectonnx.Report()
-        kwargs, ratio = VARIANTS[v]
-        with mock.patch.object(emit, "MIXED_MAX_RATIO",
-                               emit.MIXED_MAX_RATIO if ratio is None else ratio):
-            t0 = time.perf_counter()
-            model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report, **kwargs)
-            t_rewrite = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
+                                 **VARIANTS[v])
+        t_rewrite = time.perf_counter() - t0
         dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
         onnx.save(model, str(dst))
         built.append((v, dst, report, t_rewrite))

@@ -3,7 +3,7 @@
     python tools/bench_formulations.py [--runs 7] [--only ops|pass]
 
 First rectonnx's own two formulations of a layer ("DeformConv" and "mix+sample", see
-rectonnx/emit.py), made by the pass itself and timed against the Conv; then the
+rectonnx/graph/emit.py), made by the pass itself and timed against the Conv; then the
 standard-op candidates below.
 
 For representative layer shapes (3-channel 7x7 stem, 64/256/512-channel 3x3, depthwise 5x5)
@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 import onnxruntime as ort
@@ -107,11 +106,12 @@ PASS_SHAPES = [(2048, 512, 3, 1, 61, 80), (2048, 256, 3, 12, 61, 80), (1024, 512
 
 def pass_formulations(runs: int) -> None:
     """The same Conv rewritten by rectonnx (WoodScape front camera resized to the map's
-    size) as a DeformConv and as "mix+sample" (rectonnx.emit), timed interleaved against
+    size) as a DeformConv and as "mix+sample" (rectonnx.graph.emit), timed interleaved against
     the Conv, 2 threads."""
     import rectonnx
     import rectonnx.graph.emit as emit
     from rectonnx.graph.nodes import Window
+    from rectonnx.settings import Settings
 
     cam0 = rectonnx.load_camera(Path(__file__).resolve().parents[1] / "models_fixture"
                                 / "woodscape_front_FV.json")
@@ -128,9 +128,8 @@ def pass_formulations(runs: int) -> None:
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
         models = {"Conv": model}
         for name, ratio in (("DeformConv", 0.0), ("mix+sample", float("inf"))):
-            with mock.patch.object(emit, "MIXED_MAX_RATIO", ratio), \
-                    mock.patch.object(emit, "MIXED_MAX_BYTES", float("inf")):
-                models[name] = rectonnx.rewrite(model, cam0.resized(w, h))
+            models[name] = rectonnx.rewrite(model, cam0.resized(w, h), mixed_max_ratio=ratio,
+                                            mixed_max_bytes=2 ** 62)
         so = ort.SessionOptions()
         so.intra_op_num_threads, so.inter_op_num_threads, so.log_severity_level = 2, 1, 3
         sess = {n: ort.InferenceSession(m.SerializeToString(), so,
@@ -147,9 +146,10 @@ def pass_formulations(runs: int) -> None:
         med = {n: 1e3 * float(np.median(v)) for n, v in times.items()}
         diff = np.abs(outs["mix+sample"] - outs["DeformConv"]).max() / np.abs(
             outs["DeformConv"]).max()
+        defaults = Settings()
         choice = "mix+sample" if emit.mixable(
-            Window((k, k), (1, 1), (d, d), (pad,) * 4), (o, c, k, k), 1, (h, w), (h, w)) \
-            else "DeformConv"
+            Window((k, k), (1, 1), (d, d), (pad,) * 4), (o, c, k, k), 1, (h, w), (h, w),
+            defaults.mixed_max_ratio, defaults.mixed_max_bytes) else "DeformConv"
         print(f"pass: C{c} O{o} k{k} d{d} {h}x{w}: " + "  ".join(
             f"{n} {med[n]:.1f} ms ({med[n] / med['Conv']:.2f}x)" for n in sess)
             + f"  |mix-DeformConv| {diff:.1e}  (the pass picks {choice})")

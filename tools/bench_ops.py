@@ -22,16 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-import onnx_ir as ir
 import onnxruntime as ort
 from onnx import TensorProto as TP
 from onnx import helper as oh
 
-from rectonnx import load_camera
-from rectonnx.geometry.sampling import rewrite_spatial_ops
-from rectonnx.graph.prepare import image_input, infer_shapes
-from rectonnx.graph.trace import trace
+from rectonnx import Report, load_camera, rewrite
 from rectonnx.rewriter.report import OpReport
+from rectonnx.settings import OPS_FORMULATIONS
 
 ROOT = Path(__file__).resolve().parents[1]
 CALIB = ROOT.parent / "shared" / "calib" / "woodscape" / "front_FV.json"
@@ -45,17 +42,13 @@ def single(op: str, shape, attrs: dict, inits=(), extra_inputs=()) -> onnx.Model
 
 
 def rectified(model: onnx.ModelProto, camera, formulation: str) -> tuple[onnx.ModelProto, OpReport]:
-    """The model with its one node rectified for `camera` (the input is the image itself, so
-    the layer sits at scale 1 of a camera resized to the input's size)."""
-    irm = ir.from_proto(model)
-    shapes = infer_shapes(irm)
-    image = image_input(irm)
-    maps = trace(irm.graph, shapes, image)
-    records: list[OpReport] = []
-    taken = {v.name for n in irm.graph for v in n.outputs} | {"x"} | set(irm.graph.initializers)
-    rewrite_spatial_ops(irm.graph, shapes, maps, camera, ("pool", "convtranspose", "resize"),
-                        records, taken=taken, opset=20, formulation=formulation)
-    return ir.to_proto(irm), records[0]
+    """The model with its one node rectified for `camera` in `formulation` (the input is
+    the image itself, so the layer sits at scale 1 of a camera resized to the input's
+    size)."""
+    report = Report()
+    out = rewrite(model, camera, ops=("pool", "convtranspose", "resize"),
+                  ops_formulation=formulation, report=report)
+    return out, report.ops[0]
 
 
 def cases(h: int, w: int):
@@ -93,7 +86,7 @@ def main() -> None:
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     base = load_camera(CALIB).resized(w, h)
-    forms = ("gather", "gather_nchw", "deformconv", "gridsample")
+    forms = OPS_FORMULATIONS
     print("| layer | input CxHxW | original ms | " + " | ".join(f"{f} ms (x)" for f in forms)
           + " | fan-in |")
     print("|---|---|---|" + "---|" * len(forms) + "---|")

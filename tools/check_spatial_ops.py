@@ -32,15 +32,18 @@ def main() -> None:
 
     import rectonnx.geometry.sampling as so
     from rectonnx import load_camera, rewrite
+    from rectonnx.graph.emit_ops import emit_transpose, emit_window
     from rectonnx.graph.prepare import infer_shapes
     from rectonnx.reference import rectify_module
-    from tests import test_spatial_ops as T
+    from rectonnx.rewriter.lower import resize_plan
+    from rectonnx.settings import OPS_FORMULATIONS
+    from tests.rewriter import test_spatial_ops as T
     from tests.conftest import WOODSCAPE, relative_error, run_ort
 
     print("| zero offsets: op | formulation / form | combinations | bit-exact | max rel. error |")
     print("|---|---|---|---|---|")
     rng = np.random.default_rng(1)
-    for form in so.FORMULATIONS:
+    for form in OPS_FORMULATIONS:
         stats = {"MaxPool": [], "AveragePool": []}
         for op, kernel, stride, dil, pads, ceil, cip in T._pool_cases(48):
             hw = (int(rng.integers(7, 12)), int(rng.integers(7, 12)))
@@ -54,22 +57,22 @@ def main() -> None:
             out_hw = want.shape[2:]
             ws = so.pool_sampling("max" if op == "MaxPool" else "avg", None, kernel, stride,
                                   dil, pads, hw, out_hw, bool(cip))
-            got = run_ort(T._replaced(orig, lambda b, v, n, ws=ws, f=form: so.emit_window(
+            got = run_ort(T._replaced(orig, lambda b, v, n, ws=ws, f=form: emit_window(
                 b, v, ws, f, 20, 3)[0]), {"x": x})[0]
             stats[op].append((np.array_equal(got, want), relative_error(got, want)))
         for op, st in stats.items():
             print(f"| {op} | {form} | {len(st)} | {sum(e for e, _ in st)} | "
                   f"{max(r for _, r in st):.1e} |")
     x = rng.standard_normal((1, 2, 9, 10)).astype(np.float32)
-    for form in so.FORMULATIONS:
+    for form in OPS_FORMULATIONS:
         st = []
         for factors, ctm, nm in itertools.product(((2, 2), (3, 3), (4, 2), (1, 2)),
                                                   T.RESIZE_CTMS[:4], T.NEAREST_MODES):
             orig = T._resize_model(x.shape, factors, ctm, nearest_mode=nm)
-            plan = so.resize_plan(ir.from_proto(orig).graph.node(0),
+            plan = resize_plan(ir.from_proto(orig).graph.node(0),
                                   infer_shapes(ir.from_proto(orig)))
             ws = so.upsample_sampling(None, *plan, x.shape[2:])
-            got = run_ort(T._replaced(orig, lambda b, v, n, ws=ws, f=form: so.emit_window(
+            got = run_ort(T._replaced(orig, lambda b, v, n, ws=ws, f=form: emit_window(
                 b, v, ws, f, 19, 2)[0]), {"x": x})[0]
             want = run_ort(orig, {"x": x})[0]
             st.append((np.array_equal(got, want), relative_error(got, want)))
@@ -86,7 +89,7 @@ def main() -> None:
                                       want.shape[2:], tform)
             for layout in ("gather", "gather_nchw"):
                 got = run_ort(T._replaced(orig, lambda b, v, n, ts=ts, w=w, g=group, lay=layout:
-                                          so.emit_transpose(b, v, w, n.inputs[2] if len(
+                                          emit_transpose(b, v, w, n.inputs[2] if len(
                                               n.inputs) > 2 else None, g, ts, lay)[0]),
                               {"x": x})[0]
                 st.append((np.array_equal(got, want), relative_error(got, want)))
@@ -96,32 +99,27 @@ def main() -> None:
     print("\n| WoodScape 64x48: model, ops | form | vs torch reference | change over conv only |")
     print("|---|---|---|---|")
     cam = load_camera(WOODSCAPE).resized(T.W, T.H)
-    cases = [("pool", "POOL_SAMPLING", "round"), ("pool", "POOL_SAMPLING", "bilinear"),
-             ("resize", "UPSAMPLE_ANCHOR", "grid"), ("resize", "UPSAMPLE_ANCHOR", "block")]
-    cases += [("convtranspose", "TRANSPOSE_FORM", f) for f in so.TRANSPOSE_FORMS]
+    cases = [("pool", "pool_sampling", "round"), ("pool", "pool_sampling", "bilinear"),
+             ("resize", "upsample_anchor", "grid"), ("resize", "upsample_anchor", "block")]
+    cases += [("convtranspose", "transpose_form", f) for f in so.TRANSPOSE_FORMS]
     cls = {"pool": T.PoolNet, "convtranspose": T.DeconvNet, "resize": T.UpNet}
     import tempfile
 
-    for kind, attr, value in cases:
-        saved = getattr(so, attr)
-        setattr(so, attr, value)
-        try:
-            torch.manual_seed(0)
-            net = cls[kind]().eval()
-            batch = 2 if kind == "convtranspose" else 1
-            x = torch.rand(batch, 3, T.H, T.W, generator=torch.Generator().manual_seed(1))
-            path = Path(tempfile.mkdtemp()) / "m.onnx"
-            torch.onnx.export(net, (x,), str(path), dynamo=True, opset_version=20)
-            model = onnx.load(str(path))
-            feed = {model.graph.input[0].name: x.numpy()}
-            ours = run_ort(rewrite(model, cam, ops=("conv", kind)), feed)[0]
-            conv = run_ort(rewrite(model, cam, ops="conv"), feed)[0]
-            with torch.no_grad():
-                ref = rectify_module(net, cam, ops=("conv", kind))(x).numpy()
-            print(f"| {cls[kind].__name__}, conv+{kind} | {value} | "
-                  f"{relative_error(ours, ref):.1e} | {relative_error(conv, ref):.1e} |")
-        finally:
-            setattr(so, attr, saved)
+    for kind, knob, value in cases:
+        torch.manual_seed(0)
+        net = cls[kind]().eval()
+        batch = 2 if kind == "convtranspose" else 1
+        x = torch.rand(batch, 3, T.H, T.W, generator=torch.Generator().manual_seed(1))
+        path = Path(tempfile.mkdtemp()) / "m.onnx"
+        torch.onnx.export(net, (x,), str(path), dynamo=True, opset_version=20)
+        model = onnx.load(str(path))
+        feed = {model.graph.input[0].name: x.numpy()}
+        ours = run_ort(rewrite(model, cam, ops=("conv", kind), **{knob: value}), feed)[0]
+        conv = run_ort(rewrite(model, cam, ops="conv"), feed)[0]
+        with torch.no_grad():
+            ref = rectify_module(net, cam, ops=("conv", kind), **{knob: value})(x).numpy()
+        print(f"| {cls[kind].__name__}, conv+{kind} | {value} | "
+              f"{relative_error(ours, ref):.1e} | {relative_error(conv, ref):.1e} |")
 
 
 if __name__ == "__main__":

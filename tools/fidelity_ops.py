@@ -27,11 +27,11 @@ A minimal, self-contained measurement (the accuracy tools will hold the full ben
 Per world, and the mean over worlds with the standard error of each variant's paired
 difference from conv only (so that a difference can be told from the world's noise).
 Variants "x@block": the nearest upsample's displacement anchored on the replicated blocks
-(spatial_ops.UPSAMPLE_ANCHOR = "block") instead of the output grid (the default "grid");
+(setting upsample_anchor="block") instead of the output grid (the default "grid");
 "x@push" / "x@splat" / "x@nearest": the ConvTranspose as the adjoint of the rectified Conv
-/ normalised by its splat density / the nearest painted tap (spatial_ops.TRANSPOSE_FORM)
+/ normalised by its splat density / the nearest painted tap (setting transpose_form)
 instead of the default per-tap reads ("pull"); "conv+pool@bilinear":
-pooling taps read bilinearly (spatial_ops.POOL_SAMPLING) instead of at the nearest pixel.
+pooling taps read bilinearly (setting pool_sampling) instead of at the nearest pixel.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ import onnx
 import onnxruntime as ort
 from PIL import Image, ImageDraw, ImageFont
 
-import rectonnx.geometry.sampling as spatial_ops
+import rectonnx.geometry.sampling as sampling
 from rectonnx import Report, load_camera, rewrite
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -287,19 +287,15 @@ def rewrite_variant(path: str, camera, ops: str, report):
     """rewrite() with ops 'kinds[@option,...]': @block (upsample anchor), @push
     (ConvTranspose form)."""
     ops, _, opts = ops.partition("@")
-    saved = spatial_ops.UPSAMPLE_ANCHOR, spatial_ops.TRANSPOSE_FORM, spatial_ops.POOL_SAMPLING
+    knobs = {}
     for o in filter(None, opts.split(",")):
-        if o in spatial_ops.UPSAMPLE_ANCHORS:
-            spatial_ops.UPSAMPLE_ANCHOR = o
-        elif o in spatial_ops.POOL_SAMPLINGS:
-            spatial_ops.POOL_SAMPLING = o
+        if o in sampling.UPSAMPLE_ANCHORS:
+            knobs["upsample_anchor"] = o
+        elif o in sampling.POOL_SAMPLINGS:
+            knobs["pool_sampling"] = o
         else:
-            spatial_ops.TRANSPOSE_FORM = o
-    try:
-        return rewrite(path, camera, ops=ops, report=report)
-    finally:
-        (spatial_ops.UPSAMPLE_ANCHOR, spatial_ops.TRANSPOSE_FORM,
-         spatial_ops.POOL_SAMPLING) = saved
+            knobs["transpose_form"] = o
+    return rewrite(path, camera, ops=ops, report=report, **knobs)
 
 
 def session(model) -> ort.InferenceSession:

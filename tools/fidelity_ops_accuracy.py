@@ -23,7 +23,6 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import rectonnx.geometry.sampling as spatial_ops  # noqa: E402
 from rectonnx import load_camera  # noqa: E402
 from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import methods as M  # noqa: E402
@@ -62,13 +61,9 @@ def main() -> None:
         for v in variants:
             spec, nodw, _ = v.partition("/no-depthwise")  # depthwise Convs kept as Convs
             ops, _, form = spec.partition("@")  # 'kinds@pull': a ConvTranspose form
-            saved = spatial_ops.TRANSPOSE_FORM
-            spatial_ops.TRANSPOSE_FORM = form or saved
-            try:
-                out.append(M.rectconv(NAME.get(v, v), path, geo.cam, size, prep, taps,
-                                      orientation="up", ops=ops, depthwise=not nodw))
-            finally:
-                spatial_ops.TRANSPOSE_FORM = saved
+            knobs = {"transpose_form": form} if form else {}
+            out.append(M.rectconv(NAME.get(v, v), path, geo.cam, size, prep, taps,
+                                  orientation="up", ops=ops, depthwise=not nodw, **knobs))
         return out, net
 
     X.build_methods = methods

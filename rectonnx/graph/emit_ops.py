@@ -1,6 +1,6 @@
 """ONNX emission of the rectified pooling, ConvTranspose and nearest Resize forms: each form's
 sampling plan (geometry/sampling.py) as standard ops, in one of the formulations
-(FORMULATIONS) measured against each other by tools/bench_ops.py.
+(settings.OPS_FORMULATIONS) measured against each other by tools/bench_ops.py.
 """
 
 from __future__ import annotations
@@ -18,9 +18,8 @@ from ..geometry.sampling import (
     window_gather,
 )
 from ..geometry.windows import regular_taps
+from ..settings import OPS_FORMULATIONS
 from .emit import unique_name
-
-FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 
 
 class Builder:
@@ -132,7 +131,7 @@ def emit_window(b: Builder, x: ir.Value, ws: WindowSampling, formulation: str,
             y = b.op("Mul", [y, b.const(ws.weights.reshape(t, m), "w")], what="weigh")
             y = b.op("ReduceSum", [y, b.i64([2], "tap_axis")], {"keepdims": 0}, what="sum")
     else:
-        raise RectonnxError(f"formulation must be one of {FORMULATIONS}, got '{formulation}'")
+        raise RectonnxError(f"formulation must be one of {OPS_FORMULATIONS}, got '{formulation}'")
     return b.op("Reshape", [y, b.i64([0, 0, ho, wo], "out_shape")], what="out"), fan
 
 

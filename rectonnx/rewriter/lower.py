@@ -50,9 +50,6 @@ from ..graph.nodes import (
 from ..settings import Settings
 from .report import LayerReport, OpReport
 
-# the formulation of pooling and Resize (tools/bench_ops.py: the fastest in onnxruntime)
-OPS_FORMULATION = "deformconv"
-
 
 @dataclass
 class Context:
@@ -203,10 +200,10 @@ def _pool(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context)
     ws = pool_sampling(kind, lo.dense(), win.kernel, win.stride, win.dilation, win.pads, in_hw,
                        out_hw, bool(attr_int(node, "count_include_pad", 0)),
                        ctx.settings.pool_sampling)
-    y, fan = emit_window(b, node.inputs[0], ws, OPS_FORMULATION, ctx.opset,
-                         _channels(shapes, node))
+    form = ctx.settings.ops_formulation
+    y, fan = emit_window(b, node.inputs[0], ws, form, ctx.opset, _channels(shapes, node))
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback + ws.fallback, fan
-    return y, f"Rect{node.op_type} ({OPS_FORMULATION})"
+    return y, f"Rect{node.op_type} ({form})"
 
 
 def _conv_transpose(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context):
@@ -226,7 +223,7 @@ def _conv_transpose(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx
     ts = TransposeSampling(lo.dense(), tw.kernel, tw.stride, tw.dilation, tw.pads, in_hw,
                            out_hw, form)
     bias = node.inputs[2] if len(node.inputs) > 2 else None
-    layout = "gather"
+    layout = "gather_nchw" if ctx.settings.ops_formulation == "gather_nchw" else "gather"
     y, fan = emit_transpose(b, node.inputs[0], weight.astype(np.float32), bias,
                             attr_int(node, "group", 1), ts, layout)
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback, fan
@@ -261,7 +258,7 @@ def _resize(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Contex
                           ctx.settings.orientation, anchor)
     ws = upsample_sampling(lo.dense(), factors, sources, axis_maps,
                            spatial_shape(shapes, node.inputs[0]), anchor)
-    y, fan = emit_window(b, node.inputs[0], ws, OPS_FORMULATION, ctx.opset,
-                         _channels(shapes, node))
+    form = ctx.settings.ops_formulation
+    y, fan = emit_window(b, node.inputs[0], ws, form, ctx.opset, _channels(shapes, node))
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback, fan
-    return y, f"RectResize ({OPS_FORMULATION})"
+    return y, f"RectResize ({form})"

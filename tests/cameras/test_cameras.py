@@ -31,7 +31,6 @@ from rectonnx.cameras.radial import PolynomialRadialLens
 from rectonnx.cameras.registry import LENSES
 from rectonnx.cameras.unified import UnifiedLens
 from rectonnx.errors import RectonnxError
-
 from tests.conftest import CALIB, ROOT
 
 DATA = ROOT / "tests" / "data"

@@ -23,7 +23,6 @@ from onnx import helper as H
 
 import rectonnx
 from rectonnx.cli import main
-
 from tests.conftest import FIXTURES, run_ort
 
 MODEL = FIXTURES / "tiny_fcn.onnx"

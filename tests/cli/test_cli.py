@@ -16,7 +16,6 @@ import rectonnx
 from rectonnx.cli import main
 from rectonnx.cli.figures import decode_png, figure_size, footprints
 from rectonnx.cli.parser import build_parser
-
 from tests.conftest import FIXTURES, WOODSCAPE, run_ort
 
 ROOT = Path(__file__).resolve().parents[2]

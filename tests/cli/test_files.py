@@ -14,7 +14,6 @@ import pytest
 import rectonnx
 from rectonnx.cli import main
 from rectonnx.files import save_model
-
 from tests.conftest import FIXTURES, run_ort
 
 MODEL = FIXTURES / "tiny_fcn.onnx"

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import onnx
 
-from tests.conftest import run_ort
 from tests.cli.test_cli import CALIB, MODEL
 from tests.cli.test_cli import rectonnx_cmd as rectonnx
+from tests.conftest import run_ort
 
 
 def test_ops_flag_converts_pooling_and_reports_it(tmp_path):

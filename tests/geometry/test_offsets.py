@@ -18,7 +18,6 @@ from rectonnx.geometry.kernels import (
     upsample_align_corners,
 )
 from rectonnx.geometry.maps import AxisMap
-
 from tests.conftest import CALIB, WOODSCAPE
 
 

@@ -24,7 +24,6 @@ from onnx.reference import ReferenceEvaluator
 from rectonnx.geometry.maps import SpatialMap
 from rectonnx.graph.prepare import infer_shapes
 from rectonnx.graph.trace import trace
-
 from tests.conftest import auto_pads
 
 H, W = 23, 29

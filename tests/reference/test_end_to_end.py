@@ -13,7 +13,6 @@ import torchvision
 
 from rectonnx import Report, rewrite
 from rectonnx.reference import rectify_module
-
 from tests.conftest import randomize_batchnorm, relative_error, run_ort
 
 H, W = 483, 640

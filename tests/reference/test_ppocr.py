@@ -23,7 +23,6 @@ from onnx import TensorProto, helper
 from onnx.reference import ReferenceEvaluator
 
 from rectonnx import Report, rewrite
-
 from tests.conftest import run_ort
 from tests.support.fast_deform_conv import DeformConv
 

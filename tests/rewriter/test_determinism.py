@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import rectonnx
-
 from tests.conftest import FIXTURES
 
 MODEL = FIXTURES / "tiny_fcn.onnx"

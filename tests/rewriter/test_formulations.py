@@ -18,7 +18,6 @@ from torch import nn
 
 from rectonnx import Report, rewrite
 from rectonnx.reference import rectify_module
-
 from tests.conftest import relative_error, run_ort
 
 TOL = 1e-4

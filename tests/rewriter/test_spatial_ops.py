@@ -38,7 +38,6 @@ from rectonnx.reference import rectify_module
 from rectonnx.reference.ops import RectWindow2d
 from rectonnx.rewriter.lower import resize_plan
 from rectonnx.settings import parse_ops
-
 from tests.conftest import WOODSCAPE, relative_error, run_ort
 
 TOL = 1e-4

@@ -15,7 +15,6 @@ from onnx import TensorProto, helper
 
 from rectonnx import RectonnxError, Report, rewrite
 from rectonnx.cli import main
-
 from tests.conftest import run_ort
 
 H, W = 40, 53

@@ -16,7 +16,6 @@ from onnx import helper as H
 from onnx.reference import ReferenceEvaluator
 
 from rectonnx.verify import deform_conv
-
 from tests.conftest import run_ort
 
 CASES = [  # (C, OC, k, stride, pads, dilation, group, offset_group, mask, offset scale)
