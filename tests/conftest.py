@@ -62,6 +62,7 @@ def run_ort(model, feeds: dict) -> list[np.ndarray]:
 
 
 FOLDERS = ("cameras", "geometry", "graph", "rewriter", "reference", "verify", "cli", "tools")
+LAYOUT = "test_layout.py"
 
 
 def pytest_collection_modifyitems(config, items):
@@ -70,3 +71,5 @@ def pytest_collection_modifyitems(config, items):
         rel = Path(str(item.fspath)).resolve().relative_to(ROOT / "tests")
         if len(rel.parts) > 1 and rel.parts[0] in FOLDERS:
             item.add_marker(getattr(pytest.mark, rel.parts[0]))
+        elif rel.parts == (LAYOUT,):
+            item.add_marker(pytest.mark.layout)
