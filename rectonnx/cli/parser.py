@@ -128,7 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--camera", type=_index, default=0, metavar="INDEX",
                         help="camera index in a multi-camera calibration (default 0)")
         sp.add_argument("--crop", type=_crop, metavar="X,Y,W,H",
-                        help="the network sees this crop of the calibrated image")
+                        help="the network sees this crop of the calibrated image (recorded "
+                             "in the rewritten model; check reads it from there)")
         sp.add_argument("--up", type=_up, metavar="X,Y,Z",
                         help="the world's up direction in the camera frame, which the kernels "
                              "keep vertical (default: the calibration's; -y for formats "
@@ -150,9 +151,12 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("output", help="output ONNX model (written atomically; not the input)")
     camera_opts(rw)
     rw.add_argument("--include", metavar="REGEX",
-                    help="only rectify Conv nodes whose name matches")
+                    help="only rectify nodes (of every kind in --ops) where REGEX is found "
+                         "in the node name or in the torch module path a dynamo export "
+                         "records")
     rw.add_argument("--exclude", metavar="REGEX",
-                    help="never rectify Conv nodes whose name matches")
+                    help="never rectify nodes where REGEX is found in the node name or the "
+                         "torch module path")
     rw.add_argument("--orientation", choices=["up", "image"], default="up",
                     help="kernel rows follow the camera's up direction (default) or the "
                          "image's local x axis")

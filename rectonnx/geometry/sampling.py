@@ -1,9 +1,9 @@
-"""Rectified forms of the spatial operators other than Conv (issue 10): pooling, transposed
-convolution and nearest-neighbour upsampling.
+"""Sampling plans of the rectified operators other than Conv: pooling, transposed convolution
+and nearest-neighbour upsampling.
 
 A network is only locally rectified if every operator that looks at a neighbourhood is. Each
 form below reads its neighbourhood at the same tangent-plane positions that a RectConv of the
-same geometry would (`offsets.layer_offsets`), and is exactly the original operator when the
+same geometry would (`kernels.layer_offsets`), and is exactly the original operator when the
 offsets are zero:
 
 - MaxPool / AveragePool (kernel > 1): every window tap t of output o reads the input
@@ -13,7 +13,7 @@ offsets are zero:
   AveragePool the sum of counted taps divided by their number (count_include_pad=0) or by the
   number of regular taps inside the padded extent (count_include_pad=1: pads are zeros, the
   ceil_mode overhang is not counted), exactly as onnxruntime does for the originals.
-  DEFAULT_POOL_SAMPLING "round" (the default: measured closer to the perspective network than
+  Sampling "round" (the default: measured closer to the perspective network than
   bilinear, whose interpolation lowers the maxima) reads the pixel nearest to each tap.
 - ConvTranspose, in one of four forms (TRANSPOSE_FORMS). "pull" (the default): output o
   receives, from every tap t that reaches it, W[t] times the input at the regular place
@@ -36,15 +36,11 @@ offsets are zero:
   shifted onto the replicated blocks ("block"). Linear Resize is left alone: its weights
   already sample each output's own place, to first order unchanged by a rotation.
 
-Every form is a constant, sparse linear sampling of its input (ReduceMax on top for MaxPool).
-ONNX formulations, measured against each other by tools/bench_ops.py:
-- "deformconv" (the default for pooling and Resize, the fastest in onnxruntime, 2-3x ahead of
-  the others): one depthwise DeformConv with positions clamped to the map beforehand; one-hot
-  weights keep the taps of a max / an upsample apart, a weighted sum uses DeformConv's mask;
-- "gather" (ConvTranspose's only formulation, and the fallback where the channel count is not
-  static): one Gather of whole channel rows (channels-last) with constant indices, a Mul by
-  constant weights and a ReduceSum; "gather_nchw": the same along the last axis of NCHW;
-- "gridsample": one GridSample on a (T * Ho, Wo) grid (the slowest).
+Every form is a constant, sparse linear sampling of its input (ReduceMax on top for MaxPool);
+this module computes the plans (positions, weights, gather tables) in float64 numpy, and
+graph/emit_ops.py writes them as ONNX in one of the formulations of settings.OPS_FORMULATIONS.
+Which form, sampling and anchor is used is a setting (settings.Settings), recorded in the
+rewritten model.
 """
 
 from __future__ import annotations

@@ -1,6 +1,13 @@
 """ONNX emission of the rectified pooling, ConvTranspose and nearest Resize forms: each form's
-sampling plan (geometry/sampling.py) as standard ops, in one of the formulations
-(settings.OPS_FORMULATIONS) measured against each other by tools/bench_ops.py.
+sampling plan (geometry/sampling.py) as standard ops, in one of the formulations of
+settings.OPS_FORMULATIONS, measured against each other by tools/bench_ops.py:
+- "deformconv" (the default for pooling and Resize, the fastest in onnxruntime, 2-3x ahead of
+  the others): one depthwise DeformConv with positions clamped to the map beforehand; one-hot
+  weights keep the taps of a max / an upsample apart, a weighted sum uses DeformConv's mask;
+- "gather" (ConvTranspose's only formulation, and the fallback where the channel count is not
+  static): one Gather of whole channel rows (channels-last) with constant indices, a Mul by
+  constant weights and a ReduceSum; "gather_nchw": the same along the last axis of NCHW;
+- "gridsample": one GridSample on a (T * Ho, Wo) grid (the slowest).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""rectonnx.boxes: a box predicted by a rewritten detector (centre in image pixels, size in
+"""rectonnx.geometry.frames: a box predicted by a rewritten detector (centre in image pixels, size in
 the locally rectified pixels its kernels see) maps onto the fisheye outline of the same
 rectangle placed in the world: checked against an independent construction (the rectangle as
 a sprite card on the tangent plane, its scale computed here from the RectConv definition, and
@@ -24,7 +24,7 @@ def cam(woodscape):
 
 def _pixel_scale(cam, uv):
     """RectConv's plane length of one image pixel at uv, recomputed from its definition
-    (offsets.py): a 3x3 kernel's taps carried onto the tangent plane, the mean
+    (geometry/kernels.py): a 3x3 kernel's taps carried onto the tangent plane, the mean
     first-to-last width of its first and last rows and height of its first and last
     columns, over their 2-px extent, averaged."""
     c, _ = cam.unproject(np.asarray(uv))

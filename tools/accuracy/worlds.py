@@ -1,4 +1,4 @@
-"""The seeded synthetic worlds of the accuracy benchmark (built on rectonnx.render).
+"""The seeded synthetic worlds of the accuracy benchmark (built on tools/accuracy/render.py).
 
 Three kinds, each a function (seed, camera) -> World, with every size given in pixels at the
 camera's centre (angular size = px / central focal), so that one world recipe means the same
