@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rectonnx.cameras import load_camera  # noqa: E402
-from tests.cameras.test_cameras import angle, fibonacci_sphere  # noqa: E402  (the tests' own measures)
+from tests.support.rays import angle, fibonacci_sphere  # noqa: E402  (the tests' own measures)
 
 CALIB = ROOT.parent / "shared" / "calib"
 

@@ -37,8 +37,8 @@ def main() -> None:
     from rectonnx.reference import rectify_module
     from rectonnx.rewriter.lower import resize_plan
     from rectonnx.settings import OPS_FORMULATIONS
-    from tests.rewriter import test_spatial_ops as T
     from tests.conftest import WOODSCAPE, relative_error, run_ort
+    from tests.support import spatial_cases as T
 
     print("| zero offsets: op | formulation / form | combinations | bit-exact | max rel. error |")
     print("|---|---|---|---|---|")

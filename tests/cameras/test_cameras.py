@@ -32,6 +32,7 @@ from rectonnx.cameras.registry import LENSES
 from rectonnx.cameras.unified import UnifiedLens
 from rectonnx.errors import RectonnxError
 from tests.conftest import CALIB, ROOT
+from tests.support.rays import angle, fibonacci_sphere
 
 DATA = ROOT / "tests" / "data"
 FILES = sorted(p for p in CALIB.glob("*/*") if p.suffix != ".md")
@@ -50,20 +51,6 @@ def camera_count(path) -> int:
 
 SHARED = [(p, i) for p in FILES for i in range(camera_count(p))]
 IDS = [f"{p.parent.name}/{p.name}[{i}]" for p, i in SHARED]
-
-
-def fibonacci_sphere(n: int) -> np.ndarray:
-    """n unit rays spread evenly over the whole sphere (behind the camera too)."""
-    i = np.arange(n) + 0.5
-    z = 1 - 2 * i / n
-    phi = np.pi * (1 + 5 ** 0.5) * i
-    s = np.sqrt(1 - z * z)
-    return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
-
-
-def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle between rays, via atan2(|a x b|, a . b): accurate down to 1e-16 rad."""
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
 
 
 def simple(lens, w=640, h=480, f=(200.0, 201.0), c=(319.5, 239.5)) -> Camera:

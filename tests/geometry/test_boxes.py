@@ -1,5 +1,5 @@
-"""rectonnx.geometry.frames: a box predicted by a rewritten detector (centre in image pixels, size in
-the locally rectified pixels its kernels see) maps onto the fisheye outline of the same
+"""rectonnx.geometry.frames: a box predicted by a rewritten detector (centre in image pixels,
+size in the locally rectified pixels its kernels see) maps onto the fisheye outline of the same
 rectangle placed in the world: checked against an independent construction (the rectangle as
 a sprite card on the tangent plane, its scale computed here from the RectConv definition, and
 its image found by rendering, i.e. by unprojecting every pixel)."""

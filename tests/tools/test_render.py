@@ -1,5 +1,5 @@
-"""The synthetic-world renderer (tools/accuracy/render.py) that the accuracy benchmark stands on: its
-geometry is checked against independent constructions (pinhole maths written out here,
+"""The synthetic-world renderer (tools/accuracy/render.py) that the accuracy benchmark stands
+on: its geometry is checked against independent constructions (pinhole maths written out here,
 scipy's interpolation, the calibration's own focal length), so that the benchmark's
 differences between methods cannot come from the renderer."""
 
