@@ -1,7 +1,7 @@
 """The independent DeformConv that `rectonnx check` compares each layer with
-(verify/deform_conv.py): it must equal onnx's reference evaluator, torchvision and onnxruntime on cases that cover
-every attribute (stride, asymmetric pads, dilation, groups, offset groups, mask, taps
-falling outside the image), or `check` would prove nothing."""
+(verify/deform_conv.py): it must equal onnx's reference evaluator, torchvision and
+onnxruntime on cases that cover every attribute (stride, asymmetric pads, dilation, groups,
+offset groups, mask, taps falling outside the image), or `check` would prove nothing."""
 
 from __future__ import annotations
 
