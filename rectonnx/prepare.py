@@ -50,9 +50,9 @@ def load_model(model: onnx.ModelProto | ir.Model | str | Path) -> ir.Model:
             raise RectonnxError("model: not an ONNX model (no graph or no opset import)")
         validate_model(model)
         return ir.from_proto(model)
-    p = Path(model)
-    if not p.is_file():
-        raise RectonnxError(f"{p}: model file not found")
+    from .files import check_input_file
+
+    p = check_input_file(model, "ONNX model file")  # not found / not a regular file
     try:
         proto = onnx.load(str(p), load_external_data=False)
     except Exception as e:  # protobuf raises several unrelated types on bad bytes

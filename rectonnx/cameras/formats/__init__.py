@@ -49,10 +49,11 @@ CalibrationLoader.add_implicit_resolver(
 
 
 def read_text(path: str | Path) -> str:
-    """The file's text, with clear errors for missing, huge, empty or binary files."""
-    p = Path(path)
-    if not p.is_file():
-        raise RectonnxError(f"{p}: calibration file not found")
+    """The file's text, with clear errors for missing, huge, empty or binary files, and for
+    paths that are not regular files (a FIFO, /dev/stdin: refused without being opened)."""
+    from ...files import check_input_file
+
+    p = check_input_file(path, "calibration file")
     size = p.stat().st_size
     if size > MAX_BYTES:
         raise RectonnxError(f"{p}: {size} bytes is too large for a calibration file "
