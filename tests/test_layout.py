@@ -20,10 +20,11 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "rectonnx"
 
 # rank of each top-level part of the package: a module may import ranks <= its own
-RANK = {"errors": 0, "version": 0, "cameras": 1, "geometry": 2, "offsets": 2, "settings": 3,
-        "graph": 4, "files": 4, "rewriter": 5, "verify": 6, "inspection": 6, "cli": 7,
-        "__main__": 8}
-REFERENCE_MAY_IMPORT = {"errors", "version", "cameras", "geometry", "settings", "reference"}
+RANK = {"errors": 0, "version": 0, "paths": 0, "cameras": 1, "geometry": 2, "offsets": 2,
+        "settings": 3, "graph": 4, "files": 4, "rewriter": 5, "verify": 6, "inspection": 6,
+        "cli": 7, "__main__": 8}
+REFERENCE_MAY_IMPORT = {"errors", "version", "paths", "cameras", "geometry", "settings",
+                        "reference"}
 PASS = ("cameras", "geometry", "settings", "graph", "rewriter")
 HEAVY = {**{p: ("torch", "torchvision") for p in PASS},
          "geometry": ("onnx", "onnx_ir", "onnxruntime", "torch", "torchvision")}

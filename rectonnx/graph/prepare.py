@@ -19,6 +19,7 @@ import onnx_ir as ir
 import onnx_ir.passes.common
 
 from ..errors import RectonnxError
+from ..paths import check_input_file
 
 MIN_OPSET = 19
 MIN_IR_VERSION = 9  # the IR version that came with opset 19
@@ -50,9 +51,7 @@ def load_model(model: onnx.ModelProto | ir.Model | str | Path) -> ir.Model:
             raise RectonnxError("model: not an ONNX model (no graph or no opset import)")
         validate_model(model)
         return ir.from_proto(model)
-    p = Path(model)
-    if not p.is_file():
-        raise RectonnxError(f"{p}: model file not found")
+    p = check_input_file(model, "ONNX model file")  # not found / not a regular file
     try:
         proto = onnx.load(str(p), load_external_data=False)
     except Exception as e:  # protobuf raises several unrelated types on bad bytes

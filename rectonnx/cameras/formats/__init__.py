@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from ...errors import RectonnxError
+from ...paths import check_input_file
 from ..base import Camera
 from . import basalt, camodocal, colmap, kalibr, native, ocamcalib, opencv, orbslam, woodscape
 
@@ -49,10 +50,9 @@ CalibrationLoader.add_implicit_resolver(
 
 
 def read_text(path: str | Path) -> str:
-    """The file's text, with clear errors for missing, huge, empty or binary files."""
-    p = Path(path)
-    if not p.is_file():
-        raise RectonnxError(f"{p}: calibration file not found")
+    """The file's text, with clear errors for missing, huge, empty or binary files, and for
+    paths that are not regular files (a FIFO, /dev/stdin: refused without being opened)."""
+    p = check_input_file(path, "calibration file")
     size = p.stat().st_size
     if size > MAX_BYTES:
         raise RectonnxError(f"{p}: {size} bytes is too large for a calibration file "
