@@ -24,7 +24,7 @@ from ..cameras import Camera
 from ..errors import RectonnxError
 from ..geometry.kernels import ConvGeometry, layer_offsets
 from ..geometry.maps import GLOBAL, IDENTITY, AxisMap, SpatialMap, Untraced, merge
-from ..geometry.windows import resize_axis, window_shift
+from ..geometry.windows import resize_axis, same_pads, window_shift
 from ..settings import Settings
 
 
@@ -56,12 +56,8 @@ class RectConv2d(nn.Module):
 def _conv_pads(conv: nn.Conv2d) -> tuple[int, int, int, int]:
     if conv.padding == "valid":
         return (0, 0, 0, 0)
-    if conv.padding == "same":
-        out = []
-        for k, d in zip(conv.kernel_size, conv.dilation, strict=True):
-            total = d * (k - 1)
-            out.append((total // 2, total - total // 2))
-        return (out[0][0], out[1][0], out[0][1], out[1][1])
+    if conv.padding == "same":  # torch allows it at stride 1 only: ONNX's SAME_UPPER there
+        return same_pads("SAME_UPPER", (1, 1), conv.kernel_size, (1, 1), conv.dilation)
     ph, pw = conv.padding
     return (ph, pw, ph, pw)
 
