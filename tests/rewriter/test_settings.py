@@ -75,3 +75,12 @@ def test_selected_searches_every_name():
     assert not s.selected("node_Conv_13", "backbone.layer4.0.conv1")
     assert not s.selected("node_Conv_14", "")
     assert Settings().selected("")
+
+
+def test_the_json_schema_documents_every_setting():
+    """docs/rewrite_summary.schema.json lists each field `rewrite --json` prints in settings."""
+    from tests.conftest import ROOT
+
+    schema = json.loads((ROOT / "docs" / "rewrite_summary.schema.json").read_text())
+    documented = set(schema["properties"]["settings"]["properties"])
+    assert documented == set(Settings().as_dict()) | {"input_size", "camera_model"}
