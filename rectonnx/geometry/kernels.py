@@ -57,24 +57,59 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return v / n, n[..., 0]
 
 
-def _basis(camera: Camera, uv: np.ndarray, c: np.ndarray, orientation: str,
-           step: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Tangent-plane axes (e_x, e_y) at unit rays c, and whether they are defined."""
-    # image orientation: the lens's local x direction at uv, carried onto the tangent plane
-    hx = 0.5 * step[1]
+def _image_axes(camera: Camera, uv: np.ndarray, c: np.ndarray, step: tuple[float, float]):
+    """The image's local x direction on the tangent plane at rays c (unit, with its norm),
+    its local y direction, and `hand`: +1 where image x, image y and the ray make a
+    right-handed frame (every lens), -1 in a mirror view (a camera seen in a mirror)."""
+    hx, hy = 0.5 * abs(step[1]), 0.5 * abs(step[0])
     right, v_r = camera.unproject(uv + np.array([hx, 0.0]))
     left, v_l = camera.unproject(uv - np.array([hx, 0.0]))
+    below, _ = camera.unproject(uv + np.array([0.0, hy]))
+    above, _ = camera.unproject(uv - np.array([0.0, hy]))
     d = right - left
     ex_img, n_img = _unit(d - np.sum(d * c, axis=-1, keepdims=True) * c)
-    ey_img = np.cross(c, ex_img)
-    ok_img = v_r & v_l & (n_img > 0)
+    with np.errstate(invalid="ignore"):
+        hand = np.sign(np.sum(np.cross(d, below - above) * c, axis=-1))
+    hand = np.where(np.isfinite(hand) & (hand != 0), hand, 1.0)[..., None]
+    return ex_img, hand * np.cross(c, ex_img), hand, v_r & v_l & (n_img > 0)
+
+
+def _down(camera: Camera, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    down = -camera.up
+    return _unit(down - np.sum(down * c, axis=-1, keepdims=True) * c)
+
+
+def _mirrored_upside_down(camera: Camera, step: tuple[float, float]) -> bool:
+    """Whether the camera is a mirror view that shows the world upside down (mirrored along
+    its y axis rather than its x axis), judged once, at the image centre: its 'up' grids
+    then run world-up, as a flip in the graph along y gives (tests/geometry/test_flips)."""
+    uv = np.array([[(camera.width - 1) / 2, (camera.height - 1) / 2]])
+    c, ok = camera.unproject(uv)
+    if not ok.all():
+        return False
+    _, ey_img, hand, _ = _image_axes(camera, uv, c, step)
+    ey, _ = _down(camera, c)
+    return bool(hand[0, 0] < 0 and np.sum(ey * ey_img) < 0)
+
+
+def _basis(camera: Camera, uv: np.ndarray, c: np.ndarray, orientation: str,
+           step: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tangent-plane axes (e_x, e_y) at unit rays c, and whether they are defined.
+
+    A mirror view (`_image_axes`'s hand -1) gets a mirrored grid: along x (e_x turned)
+    unless it shows the world upside down (e_y turned). A flip in the graph needs nothing
+    here: its negative trace scale already lays the regular taps mirrored, and the grid
+    follows them."""
+    # image orientation: the lens's local x direction at uv, carried onto the tangent plane
+    ex_img, ey_img, hand, ok_img = _image_axes(camera, uv, c, step)
     if orientation == "image":
         return ex_img, ey_img, ok_img
-    down = -camera.up
-    ey, n = _unit(down - np.sum(down * c, axis=-1, keepdims=True) * c)
+    ey, n = _down(camera, c)
+    if np.any(hand < 0) and _mirrored_upside_down(camera, step):
+        ey = -ey
     pole = ~(n > _POLE_EPS)
     ey = np.where(pole[..., None], ey_img, ey)
-    ex = np.cross(ey, c)
+    ex = hand * np.cross(ey, c)
     ok = np.where(pole, ok_img, np.isfinite(n))
     return ex, ey, ok
 
@@ -104,16 +139,18 @@ def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation
     px = np.sum(p * ex[:, None, None, :], axis=-1)
     py = np.sum(p * ey[:, None, None, :], axis=-1)
     # plane length of one image pixel, from the regular taps' extent: the mean width of the
-    # first and last tap rows, and the mean height of the first and last tap columns
+    # first and last tap rows, and the mean height of the first and last tap columns (over
+    # the taps' distance in pixels: a mirrored map has negative spacing, never a negative
+    # length)
     per_px = []
     if kw > 1:
         w = np.hypot(px[:, [0, -1], -1] - px[:, [0, -1], 0],
                      py[:, [0, -1], -1] - py[:, [0, -1], 0]).mean(axis=1)
-        per_px.append(w / ((kw - 1) * spacing[1] * dilation[1]))
+        per_px.append(w / abs((kw - 1) * spacing[1] * dilation[1]))
     if kh > 1:
         h = np.hypot(px[:, -1, [0, -1]] - px[:, 0, [0, -1]],
                      py[:, -1, [0, -1]] - py[:, 0, [0, -1]]).mean(axis=1)
-        per_px.append(h / ((kh - 1) * spacing[0] * dilation[0]))
+        per_px.append(h / abs((kh - 1) * spacing[0] * dilation[0]))
     if not per_px:  # 1x1: nothing to rectify
         return reg, valid
     s = scale * np.mean(per_px, axis=0)
@@ -142,6 +179,10 @@ def sample_points(camera: Camera, uv: np.ndarray, kernel_size: tuple[int, int] =
         raise RectonnxError(f"scale must be a positive number, got {scale}")
     kh, kw = (int(k) for k in kernel_size)
     sp, dl = _pair(spacing, "spacing"), _pair(dilation, "dilation")
+    if not all(np.isfinite(v) and abs(v) > 1e-9 for v in (*sp, *dl)):
+        raise RectonnxError(f"kernel taps {sp} x {dl} image pixels apart: the spacing must be "
+                            "finite and non-zero (a tensor whose pixels all sit at one place "
+                            "in the image has no kernel geometry)")
     uv = np.asarray(uv, dtype=np.float64)
     lead = uv.shape[:-1]
     flat = uv.reshape(-1, 2)
