@@ -14,6 +14,7 @@ import numpy as np
 
 from ..cameras import Camera, load_camera
 from ..errors import RectonnxError
+from ..settings import DEFAULT_OPS
 from ..version import __version__
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
@@ -152,7 +153,16 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
         _warn(args, str(w.message))
         args.warnings.append(str(w.message))
     conv = report.converted
-    if not conv:
+    ops_done = [r for r in report.ops if r.converted]
+    if not conv and "conv" not in report.settings["ops"]:
+        if not ops_done:
+            kinds = ", ".join(report.settings["ops"]) or "none"
+            raise RectonnxError(
+                f"{src}: nothing was rectified: 'conv' is not in --ops ({kinds}), and no "
+                f"node of those kinds could be ({len(report.ops)} found); nothing written to "
+                f"{out}. Add conv to --ops (the default is "
+                f"{','.join(DEFAULT_OPS)})")
+    elif not conv:
         kinds = sorted({r.reason for r in report.layers})
         n = len(report.layers)
         raise RectonnxError(
@@ -178,7 +188,7 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
                    "total_conv": len(report.layers), "warnings": args.warnings,
                    **report.as_dict()}
         print(json.dumps(summary, indent=2))
-    if args.verbosity >= 1:
+    if args.verbosity >= 1 and report.layers:
         print(_layer_table(report.layers), file=sys.stderr)
     w, h = report.settings["input_size"]
     meta = {p.key: p.value for p in model.metadata_props}

@@ -76,8 +76,14 @@ def validate_model(model: onnx.ModelProto, where: str = "model") -> None:
         if not _initializer_size_ok(t):
             raise RectonnxError(f"{where}: initializer '{t.name}' holds data that does not "
                                 f"match its dims {list(t.dims)}")
+    names: set[str] = set()
     for k, node in enumerate(g.node):
         label = f"node '{node.name or f'#{k}'}' ({node.op_type})"
+        if node.name and node.name in names:
+            raise RectonnxError(f"{where}: {label}: another node has the same name (model is "
+                                "invalid; onnxruntime refuses it too); give each node its own "
+                                "name")
+        names.add(node.name)
         for v in node.input:
             if v and v not in known:
                 raise RectonnxError(f"{where}: {label} reads '{v}', which no earlier node, "

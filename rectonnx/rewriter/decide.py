@@ -99,6 +99,28 @@ def _kernel(node: ir.Node, shapes: Shapes) -> tuple[int, ...] | None:
     return None
 
 
+def _check_conv(node: ir.Node, shapes: Shapes, in_hw, out_hw) -> None:
+    """A Conv that no runtime can run (onnxruntime refuses each of these) is refused here,
+    naming it, before offsets are computed: a kernel larger than its padded input, a
+    group count that does not divide the channels, a weight of the wrong depth."""
+    where = f"Conv '{node.name}'"
+    if min(out_hw) < 1:
+        k = "x".join(str(v) for v in _kernel(node, shapes))
+        raise RectonnxError(f"{where} is not valid: its {k} kernel does not "
+                            f"fit its padded {in_hw[0]}x{in_hw[1]} input (output size "
+                            f"{out_hw[0]}x{out_hw[1]}); check the model or --input-size")
+    group = node.attributes.get_int("group", 1)
+    o, cg = weight_shape(shapes, node.inputs[1])[:2]
+    s = shapes.get(node.inputs[0].name)
+    c = s[1] if s is not None and len(s) == 4 and isinstance(s[1], int) else None
+    if group < 1 or (isinstance(o, int) and o % group) or (c is not None and c % group):
+        raise RectonnxError(f"{where} is not valid: group={group} does not divide its "
+                            f"{c} input and {o} output channels")
+    if c is not None and isinstance(cg, int) and cg * group != c:
+        raise RectonnxError(f"{where} is not valid: its weight takes {cg} x {group} = "
+                            f"{cg * group} input channels, its input has {c}")
+
+
 def _warn(node: ir.Node, text: str) -> None:
     warnings.warn(f"{node.op_type} '{node.name}' left as it is: {text}", stacklevel=3)
 
@@ -130,10 +152,13 @@ def decide(node: ir.Node, kind: str, maps: dict, shapes: Shapes, graph_inputs: s
         return Skip("input does not come from the image")
     if not isinstance(m, SpatialMap):
         return Skip("input is spatially constant")
-    if spatial_shape(shapes, node.outputs[0]) is None or spatial_shape(shapes, x) is None:
+    in_hw, out_hw = spatial_shape(shapes, x), spatial_shape(shapes, node.outputs[0])
+    if out_hw is None or in_hw is None:
         raise RectonnxError(f"{node.op_type} '{node.name}': its input or output size could "
                             "not be inferred (rectonnx needs static sizes); check --input-size, "
                             "or exclude it with --exclude")
+    if kind == "conv":
+        _check_conv(node, shapes, in_hw, out_hw)
     if x.dtype not in (ir.DataType.FLOAT, None):
         raise RectonnxError(f"{node.op_type} '{node.name}': input type {x.dtype} is not "
                             "supported (float32 only)")

@@ -22,6 +22,7 @@ import onnx
 import onnx_ir as ir
 
 from ..cameras import Camera
+from ..errors import RectonnxError
 from ..graph.prepare import graphs, prepare
 from ..graph.trace import trace
 from ..settings import Settings
@@ -56,6 +57,11 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     report = report if report is not None else Report()
     prep = prepare(model, camera.height, camera.width)
     irm, shapes = prep.model, prep.shapes
+    if provenance.is_rewritten(irm):
+        raise RectonnxError(
+            f"{model if isinstance(model, str | Path) else 'model'}: was already rewritten by "
+            f"rectonnx (its metadata says so: {irm.metadata_props.get('rectonnx.converted_layers')}"
+            " Conv layers rectified); rewrite the original model instead")
     graph = irm.graph
     maps = trace(graph, shapes, prep.image)
     taken = {v.name for g in graphs(graph) for n in g for v in n.outputs if v is not None}

@@ -112,8 +112,22 @@ def _reproduction(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
 
 
 def _deform_convs(model: onnx.ModelProto) -> list[onnx.NodeProto]:
+    """The main graph's DeformConv nodes (those whose tensors a run can capture)."""
     return [n for n in model.graph.node if n.op_type == "DeformConv"
             and n.domain in ("", "ai.onnx")]
+
+
+def _nested_deform_convs(graph: onnx.GraphProto, inside: bool = False) -> list[str]:
+    """Names of the DeformConv nodes inside If / Loop / Scan bodies."""
+    out = []
+    for n in graph.node:
+        if inside and n.op_type == "DeformConv" and n.domain in ("", "ai.onnx"):
+            out.append(n.name)
+        for a in n.attribute:
+            for g in ([a.g] if a.type == onnx.AttributeProto.GRAPH else
+                      list(a.graphs) if a.type == onnx.AttributeProto.GRAPHS else []):
+                out += _nested_deform_convs(g, True)
+    return out
 
 
 def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
@@ -130,9 +144,10 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     if inp.type.tensor_type.elem_type != onnx.TensorProto.FLOAT:
         raise RectonnxError(f"check needs a float32 image input, '{inp.name}' is "
                             f"{onnx.TensorProto.DataType.Name(inp.type.tensor_type.elem_type)}")
-    chans = inp.type.tensor_type.shape.dim[1]
-    c = chans.dim_value if chans.HasField("dim_value") and chans.dim_value > 0 else 3
-    x = np.random.default_rng(seed).random((1, c, h, w), dtype=np.float32)
+    dims = inp.type.tensor_type.shape.dim
+    c = dims[1].dim_value if dims[1].HasField("dim_value") and dims[1].dim_value > 0 else 3
+    n = dims[0].dim_value if dims[0].HasField("dim_value") and dims[0].dim_value > 0 else 1
+    x = np.random.default_rng(seed).random((n, c, h, w), dtype=np.float32)
     inits = {t.name for t in out.graph.initializer}
     capture: list[str] = []
     for n in _deform_convs(out):
@@ -216,7 +231,11 @@ def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarra
                 terr = float(np.abs(y - tref).max() / scale)
                 res.items.append(CheckItem(n.name, "DeformConv vs torchvision (max rel.)",
                                            terr, tolerance, terr <= tolerance))
-    if not deforms:
+    nested = _nested_deform_convs(out.graph)
+    for name in nested:  # a body's tensors cannot be graph outputs: end to end only
+        res.items.append(CheckItem(name, "DeformConv inside an If / Loop body", None, None,
+                                   True, "not captured per layer; checked end to end"))
+    if not deforms and not nested:
         res.items.append(CheckItem("layers", "rewritten model has DeformConv layers", 0, None,
                                    False, "no DeformConv found"))
 
