@@ -11,12 +11,20 @@ Targets (each input goes through the public entry point, as a user's file would)
   calib-text   random short texts in a JSON/YAML alphabet (tags, anchors, dates, ...);
   onnx-bytes   the fixture model's bytes, mutated as in calib-bytes, then `rewrite`;
   onnx-struct  the fixture model with random structural edits (op types, attributes,
-               dims, dtypes, inputs, opset, deleted nodes), then `rewrite`.
+               dims, dtypes, inputs, opset, deleted nodes), then `rewrite`;
+  onnx-model   small models built from parts a hostile user would combine: flips (Slice
+               with negative steps) and crops, kernels larger than the map, any group count
+               and weight depth, pads, strides, dilations, duplicate node names, a pool or
+               a nearest Resize after the Conv, then `rewrite`; every model rewrite accepts
+               must load in onnxruntime;
+  metadata     the fixture's rewrite with its `rectonnx.settings` fields replaced by random
+               JSON values, deleted or added, then `check`.
 A calibration that loads is then used: coverage check, resize, `sample_points`.
 
 The only exception allowed out of rectonnx is RectonnxError (bad input, with a message);
-anything else is counted as a crash, its first example saved under --out. Exit code 1 when
-any target crashed.
+anything else is counted as a crash, its first example saved under --out, and so is an
+accepted model that onnxruntime cannot load, or an input that takes longer than --hang
+seconds. Exit code 1 when any target crashed.
 """
 
 from __future__ import annotations
@@ -244,6 +252,118 @@ def run_model_proto(m: onnx.ModelProto) -> None:
     rectonnx.rewrite(m, _small_camera())
 
 
+class NotLoadable(Exception):
+    """An accepted rewrite that onnxruntime cannot load (counted as a crash)."""
+
+
+@st.composite
+def built_model(draw):
+    """A small model from random parts (see the module docstring, target onnx-model)."""
+    from onnx import TensorProto as TP
+    from onnx import helper as oh
+
+    h, w = draw(st.integers(1, 24)), draw(st.integers(1, 24))
+    c = draw(st.integers(1, 4))
+    inits, nodes, src = [], [], "x"
+
+    def const(name, value, dtype=np.int64):
+        inits.append(onnx.numpy_helper.from_array(np.asarray(value, dtype), name))
+        return name
+
+    if draw(st.booleans()):  # a flip or a crop along H, W or both
+        axes = draw(st.sampled_from([[2], [3], [2, 3]]))
+        steps = [draw(st.sampled_from([-1, -2, 1, 2])) for _ in axes]
+        starts = [-1 if st_ < 0 else draw(st.integers(0, 3)) for st_ in steps]
+        ends = [-(2 ** 62) if st_ < 0 else 2 ** 62 for st_ in steps]
+        nodes.append(oh.make_node("Slice", ["x", const("s0", starts), const("e0", ends),
+                                            const("a0", axes), const("t0", steps)], ["f"],
+                                  name="flip"))
+        src = "f"
+    k = (draw(st.integers(1, 9)), draw(st.integers(1, 9)))
+    group = draw(st.sampled_from([1, 1, 2, 3, c]))
+    cin = draw(st.sampled_from([max(1, c // max(group, 1)), c, 1, 2]))
+    cout = draw(st.sampled_from([group, 2 * group, 3]))
+    attrs = {"group": group, "strides": [draw(st.integers(1, 3))] * 2,
+             "dilations": [draw(st.integers(1, 3))] * 2}
+    if draw(st.booleans()):
+        attrs["pads"] = [draw(st.integers(0, 4)) for _ in range(4)]
+    else:
+        attrs["auto_pad"] = draw(st.sampled_from(["SAME_UPPER", "SAME_LOWER", "VALID"]))
+    wt = np.random.default_rng(0).standard_normal((cout, cin, *k)).astype(np.float32)
+    inits.append(onnx.numpy_helper.from_array(wt, "w"))
+    conv_name = "conv"
+    nodes.append(oh.make_node("Conv", [src, "w"], ["y0"], name=conv_name, **attrs))
+    last = "y0"
+    tail = draw(st.sampled_from(["none", "pool", "resize", "relu"]))
+    name = conv_name if draw(st.integers(0, 9)) == 0 else "tail"  # one name twice, rarely
+    if tail == "pool":
+        nodes.append(oh.make_node("MaxPool", [last], ["y"], name=name,
+                                  kernel_shape=[draw(st.integers(1, 4))] * 2,
+                                  pads=[draw(st.integers(0, 1))] * 4))
+    elif tail == "resize":
+        nodes.append(oh.make_node("Resize", [last, "", const("sc", [1, 1, 2, 2], np.float32)],
+                                  ["y"], name=name, mode="nearest"))
+    else:
+        nodes.append(oh.make_node("Relu" if tail == "relu" else "Identity", [last], ["y"],
+                                  name=name))
+    g = oh.make_graph(nodes, "g", [oh.make_tensor_value_info("x", TP.FLOAT, [1, c, h, w])],
+                      [oh.make_tensor_value_info("y", TP.FLOAT, None)], inits)
+    return oh.make_model(g, opset_imports=[oh.make_opsetid("", 19)])
+
+
+def run_built_model(m: onnx.ModelProto) -> None:
+    import onnxruntime as ort
+
+    dims = m.graph.input[0].type.tensor_type.shape.dim
+    cam = rectonnx.load_camera(FIXTURE_CALIB).resized(dims[3].dim_value, dims[2].dim_value)
+    out = rectonnx.rewrite(m, cam, ops="all")
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 4
+    try:
+        ort.InferenceSession(out.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own types
+        try:
+            ort.InferenceSession(m.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+            original = "loads"
+        except Exception:
+            original = "does not load either: an invalid model accepted"
+        raise NotLoadable(f"onnxruntime cannot load the rewrite (the original {original}): "
+                          f"{str(e)[:150]}") from e
+
+
+_REWRITTEN: tuple[Path, onnx.ModelProto] | None = None
+
+
+def _rewritten_fixture() -> tuple[Path, onnx.ModelProto]:
+    global _REWRITTEN
+    if _REWRITTEN is None:
+        _REWRITTEN = FIXTURE_MODEL, rectonnx.rewrite(FIXTURE_MODEL, _small_camera())
+    return _REWRITTEN
+
+
+@st.composite
+def tampered_settings(draw):
+    _, model = _rewritten_fixture()
+    m = onnx.ModelProto()
+    m.CopyFrom(model)
+    prop = next(p for p in m.metadata_props if p.key == "rectonnx.settings")
+    doc = json.loads(prop.value)
+    for _ in range(draw(st.integers(1, 3))):
+        key = draw(st.sampled_from(sorted(doc) + ["extra"]))
+        op = draw(st.sampled_from(["replace", "replace", "delete"]))
+        if op == "delete":
+            doc.pop(key, None)
+        else:
+            doc[key] = draw(json_values)
+    prop.value = json.dumps(doc) if draw(st.integers(0, 19)) else draw(st.text(max_size=20))
+    return m
+
+
+def run_check(m: onnx.ModelProto) -> None:
+    src, _ = _rewritten_fixture()
+    rectonnx.check(src, rectonnx.load_camera(FIXTURE_CALIB), m, use_torch=False)
+
+
 # ---------------------------------------------------------------- the driver
 
 
@@ -256,12 +376,15 @@ def targets() -> dict[str, tuple[Callable[[], st.SearchStrategy], Callable]]:
                        run_calibration),
         "onnx-bytes": (lambda: mutated_bytes([FIXTURE_MODEL.read_bytes()]), run_model_bytes),
         "onnx-struct": (mutated_model, run_model_proto),
+        "onnx-model": (built_model, run_built_model),
+        "metadata": (tampered_settings, run_check),
     }
 
 
 def fuzz(name: str, budget: int, rng_seed: int = 0, out: Path | None = None,
-         verbose: bool = False) -> dict:
-    """Run one target for `budget` inputs; a summary with counts and crash signatures."""
+         verbose: bool = False, hang: float = 30.0) -> dict:
+    """Run one target for `budget` inputs; a summary with counts and crash signatures (an
+    input that takes longer than `hang` seconds counts as a crash, 'slow')."""
     make, run = targets()[name]
     counts: Counter = Counter()
     crashes: dict[str, tuple[int, str]] = {}
@@ -273,18 +396,27 @@ def fuzz(name: str, budget: int, rng_seed: int = 0, out: Path | None = None,
     @given(strategy)
     def one(x) -> None:
         counts["inputs"] += 1
+        t_in = time.perf_counter()
         try:
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore")
                 run(x)
             counts["accepted"] += 1
+            if time.perf_counter() - t_in > hang:
+                raise TimeoutError(f"took {time.perf_counter() - t_in:.0f} s > {hang:g} s")
         except RectonnxError:
             counts["refused"] += 1
+            if time.perf_counter() - t_in > hang:
+                counts["crashed"] += 1
+                crashes.setdefault(f"slow refusal ({name})", (0, "over the hang limit"))
         except Exception as e:
             counts["crashed"] += 1
             tb = traceback.extract_tb(e.__traceback__)
             frame = next((f for f in reversed(tb) if "rectonnx" in f.filename), tb[-1])
             sig = f"{type(e).__name__} at {Path(frame.filename).name}:{frame.lineno}"
+            if isinstance(e, NotLoadable | TimeoutError):
+                counts["accepted"] -= isinstance(e, TimeoutError)
+                sig = f"{type(e).__name__}: {str(e)[:60]}"
             if sig not in crashes:
                 crashes[sig] = (0, f"{type(e).__name__}: {str(e)[:200]}")
                 if out is not None:
@@ -312,10 +444,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "rectonnx-fuzz",
                    help="where the first example of each crash is saved")
     p.add_argument("-v", "--verbose", action="store_true", help="print crash tracebacks")
+    p.add_argument("--hang", type=float, default=30.0,
+                   help="seconds after which one input counts as a hang (default 30)")
     args = p.parse_args(argv)
     bad = 0
     for name in args.target:
-        r = fuzz(name, args.budget, args.seed, args.out, args.verbose)
+        r = fuzz(name, args.budget, args.seed, args.out, args.verbose, args.hang)
         print(f"{r['target']:12s} {r['inputs']:6d} inputs  {r['accepted']:6d} accepted  "
               f"{r['refused']:6d} refused (RectonnxError)  {r['crashed']:4d} crashed  "
               f"{r['seconds']:7.1f} s", flush=True)

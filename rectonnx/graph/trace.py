@@ -89,6 +89,8 @@ def _resize(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
     if hw_in is None or hw_out is None:
         raise RectonnxError(f"node '{node.name}' ({node.op_type}): needs static input and "
                             "output sizes to be traced")
+    if min(hw_in) < 1 or min(hw_out) < 1:
+        raise RectonnxError(f"node '{node.name}' ({node.op_type}): resizes an empty map")
     if hw_in == (1, 1):
         return GLOBAL
     ra = resize_attributes(node)

@@ -99,16 +99,24 @@ def _kernel(node: ir.Node, shapes: Shapes) -> tuple[int, ...] | None:
     return None
 
 
-def _check_conv(node: ir.Node, shapes: Shapes, in_hw, out_hw) -> None:
-    """A Conv that no runtime can run (onnxruntime refuses each of these) is refused here,
-    naming it, before offsets are computed: a kernel larger than its padded input, a
-    group count that does not divide the channels, a weight of the wrong depth."""
-    where = f"Conv '{node.name}'"
-    if min(out_hw) < 1:
-        k = "x".join(str(v) for v in _kernel(node, shapes))
-        raise RectonnxError(f"{where} is not valid: its {k} kernel does not "
-                            f"fit its padded {in_hw[0]}x{in_hw[1]} input (output size "
-                            f"{out_hw[0]}x{out_hw[1]}); check the model or --input-size")
+def _check_valid(node: ir.Node, kind: str, shapes: Shapes, in_hw, out_hw) -> None:
+    """A node that no runtime can run (onnxruntime refuses each of these) is refused, naming
+    it, whether or not it is selected: the model written would not load. A window larger
+    than its padded input (or an empty map); for a Conv, a group count that does not divide
+    the channels or a weight of the wrong depth; for a pool, a pad as large as its kernel."""
+    where = f"{node.op_type} '{node.name}'"
+    if in_hw is not None and out_hw is not None and (min(in_hw) < 1 or min(out_hw) < 1):
+        raise RectonnxError(f"{where} is not valid: it maps a {in_hw[0]}x{in_hw[1]} input to "
+                            f"a {out_hw[0]}x{out_hw[1]} output (a window larger than its "
+                            "padded input, or an empty map); check the model or --input-size")
+    if kind == "pool":
+        k, pads = _kernel(node, shapes), node.attributes.get("pads")
+        if k is not None and pads is not None and len(pads.as_ints()) == 2 * len(k) and any(
+                p >= k[i % len(k)] for i, p in enumerate(pads.as_ints())):
+            raise RectonnxError(f"{where} is not valid: its pads {list(pads.as_ints())} are "
+                                f"not all smaller than its kernel {list(k)}")
+    if kind != "conv":
+        return
     group = node.attributes.get_int("group", 1)
     o, cg = weight_shape(shapes, node.inputs[1])[:2]
     s = shapes.get(node.inputs[0].name)
@@ -129,6 +137,8 @@ def decide(node: ir.Node, kind: str, maps: dict, shapes: Shapes, graph_inputs: s
            settings: Settings) -> Plan | Skip:
     """The ladder of the module docstring for one candidate node of `kind`."""
     x = node.inputs[0]
+    in_hw, out_hw = spatial_shape(shapes, x), spatial_shape(shapes, node.outputs[0])
+    _check_valid(node, kind, shapes, in_hw, out_hw)
     if _kernel(node, shapes) == (1, 1):
         return Skip("1x1")
     if not settings.selected(node.name or "", module_path(node)):
@@ -152,13 +162,10 @@ def decide(node: ir.Node, kind: str, maps: dict, shapes: Shapes, graph_inputs: s
         return Skip("input does not come from the image")
     if not isinstance(m, SpatialMap):
         return Skip("input is spatially constant")
-    in_hw, out_hw = spatial_shape(shapes, x), spatial_shape(shapes, node.outputs[0])
     if out_hw is None or in_hw is None:
         raise RectonnxError(f"{node.op_type} '{node.name}': its input or output size could "
                             "not be inferred (rectonnx needs static sizes); check --input-size, "
                             "or exclude it with --exclude")
-    if kind == "conv":
-        _check_conv(node, shapes, in_hw, out_hw)
     if x.dtype not in (ir.DataType.FLOAT, None):
         raise RectonnxError(f"{node.op_type} '{node.name}': input type {x.dtype} is not "
                             "supported (float32 only)")

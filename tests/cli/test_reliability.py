@@ -64,7 +64,7 @@ def test_check_feeds_a_static_batch_of_two(camera, tmp_path):
 INVALID = {
     "kernel larger than the map": (
         [helper.make_node("Conv", ["x", "w"], ["y"], name="big")], [1, 3, 4, 4], (2, 3, 7, 7),
-        "Conv 'big' is not valid: its 7x7 kernel does not fit its padded 4x4 input"),
+        "Conv 'big' is not valid: it maps a 4x4 input to a -2x-2 output"),
     "group does not divide the channels": (
         [helper.make_node("Conv", ["x", "w"], ["y"], name="grp", group=2)], [1, 3, 16, 16],
         (2, 1, 3, 3), "Conv 'grp' is not valid: group=2 does not divide"),
