@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import reprlib
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
@@ -73,7 +74,13 @@ def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
 
 
 def _number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    """A finite int or float (an int too large for a float, e.g. 10**400, is not)."""
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 def _regex(v: Any, what: str) -> str | None:
@@ -156,9 +163,11 @@ class Settings:
         up = self.up
         if up is not None:
             if not (isinstance(up, list | tuple) and len(up) == 3 and all(map(_number, up))):
-                raise RectonnxError(f"up must be three finite numbers X,Y,Z, got {up!r}")
-            norm = math.hypot(*(float(v) for v in up))
-            if not (math.isfinite(norm) and norm > 0):
+                raise RectonnxError(f"up must be three finite numbers X,Y,Z, got "
+                                    f"{reprlib.repr(up)}")
+            # any finite non-zero length is a direction (Camera.with_up normalises it
+            # safely); no norm here: hypot(1.5e308, 1.5e308, 0) overflows
+            if not any(float(v) != 0 for v in up):
                 raise RectonnxError(f"up must be a non-zero direction, got {up!r}")
             up = tuple(float(v) for v in up)
         return replace(

@@ -14,6 +14,7 @@ readers in formats/ build a `Camera` from a file.
 
 from __future__ import annotations
 
+import reprlib
 from dataclasses import dataclass, field, replace
 from typing import Protocol
 
@@ -50,6 +51,28 @@ def normalize_rays(rays: np.ndarray) -> np.ndarray:
         return rays / np.where(n > 0, n, np.nan)
 
 
+def unit_direction(v, what: str = "'up' direction") -> np.ndarray:
+    """`v`, three numbers, as a unit vector (float64), for any finite non-zero magnitude.
+
+    A vector whose largest component is far from 1 is first divided by it, so the norm
+    neither overflows (1e200, 0, 0) nor underflows (1e-300, 0, 0): both are plain
+    directions. (Ordinary vectors are not rescaled, so their unit vector is bit for bit
+    what `v / |v|` was before.) A zero, non-finite or malformed `v` is a RectonnxError
+    starting with `what`.
+    """
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int past 1e308
+        raise RectonnxError(f"{what} must be three numbers X,Y,Z, got {reprlib.repr(v)}") \
+            from None
+    if not (np.all(np.isfinite(a)) and np.any(a)):
+        raise RectonnxError(f"{what} must be a non-zero finite vector, got {a.tolist()}")
+    big = np.abs(a).max()
+    if not 1e-150 < big < 1e150:  # squares would underflow / overflow
+        a = a / big  # the largest component is now +-1: |a| is in [1, sqrt(3)]
+    return a / np.linalg.norm(a)
+
+
 def default_up() -> np.ndarray:
     """The camera's -y axis: 'up' for a camera whose image rows run downwards."""
     return np.array([0.0, -1.0, 0.0])
@@ -75,7 +98,6 @@ class Camera:
     def __post_init__(self) -> None:
         A = np.asarray(self.A, dtype=np.float64).reshape(2, 2)
         c = np.asarray(self.c, dtype=np.float64).reshape(2)
-        up = np.asarray(self.up, dtype=np.float64).reshape(3)
         where = self.source or "camera"
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(c))):
             raise RectonnxError(f"{where}: focal length / principal point must be finite")
@@ -87,12 +109,10 @@ class Camera:
         if not (0 < int(self.width) <= MAX_SIDE and 0 < int(self.height) <= MAX_SIDE):
             raise RectonnxError(f"{where}: image size must be between 1 and {MAX_SIDE} pixels "
                                 f"a side, got {self.width}x{self.height}")
-        n = np.linalg.norm(up)
-        if not np.isfinite(n) or n == 0:
-            raise RectonnxError(f"{where}: 'up' direction must be a non-zero finite vector")
+        up = unit_direction(self.up, f"{where}: 'up' direction")
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "c", c)
-        object.__setattr__(self, "up", up / n)
+        object.__setattr__(self, "up", up)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
 
@@ -155,8 +175,9 @@ class Camera:
                        width=int(width), height=int(height))
 
     def with_up(self, up: np.ndarray) -> Camera:
-        """The same camera with another 'up' direction (camera frame)."""
-        return replace(self, up=np.asarray(up, dtype=np.float64))
+        """The same camera with another 'up' direction (camera frame), of any non-zero finite
+        length (it is normalised). A bad `up` is an error about `up`, not the camera."""
+        return replace(self, up=unit_direction(up, "up"))
 
     def describe(self) -> dict:
         """Everything that defines this camera, JSON-serialisable (rectonnx's own format)."""

@@ -246,13 +246,27 @@ def cmd_info(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _png_output(out: Path) -> None:
+    """`show` writes PNG only (its encoder is rectonnx's own, so the bytes are the same on
+    every install, with or without Pillow): a name with another extension is refused
+    rather than given PNG bytes under a name that says otherwise."""
+    if out.suffix and out.suffix.lower() != ".png":
+        raise RectonnxError(f"{out}: show writes PNG images only, not '{out.suffix}'; give an "
+                            f"output name ending in .png (e.g. {out.with_suffix('.png').name}) "
+                            "and convert it afterwards if you need another format")
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     from ..files import check_output_path, write_bytes
-    from .figures import encode_png, kernel_figure, read_image
+    from .figures import MIN_PANEL, encode_png, kernel_figure, read_image
 
     out = check_output_path(args.output, args.calib, args.image)
     cam = _camera(args)[1]
+    _png_output(out)
     image = None
+    what = "the calibration's image" + (f" cropped to --crop {','.join(map(str, args.crop))}"
+                                        if args.crop else "")
+    where = str(args.calib)
     if args.image:
         image = read_image(args.image)
         ih, iw = image.shape[:2]
@@ -262,6 +276,11 @@ def cmd_show(args: argparse.Namespace) -> int:
                                     f"is {cam.width}x{cam.height} (another aspect ratio); use "
                                     "an image from this camera, or --crop")
             cam = cam.resized(iw, ih)
+            what, where = "the image", str(args.image)
+    if args.width is None and cam.width < MIN_PANEL:  # the panels default to its width
+        raise RectonnxError(f"{where}: {what} is {cam.width}x{cam.height} pixels, too small "
+                            f"to draw (show needs at least {MIN_PANEL} pixels of width); give "
+                            f"--width {MIN_PANEL} or more to draw it enlarged")
     with Progress(args, "drawing"):
         fig = kernel_figure(cam, image, args.layer_scale, args.kernel, args.width,
                             args.columns, args.orientation)

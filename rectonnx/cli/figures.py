@@ -34,6 +34,7 @@ REGULAR = (0, 210, 255)
 RECTIFIED = (255, 50, 20)
 MAX_IMAGE_BYTES = 256 << 20
 MAX_PIXELS = 100_000_000
+MIN_PANEL, MAX_PANEL = 64, 8192  # panel widths the picture can be drawn at, pixels
 
 # ---------------------------------------------------------------- PNG in and out
 
@@ -351,17 +352,24 @@ def kernel_figure(camera: Camera, image: np.ndarray | None = None,
                   layer_scale: float | None = None, kernel: int = 3, width: int | None = None,
                   columns: int = 8, orientation: str = "up", scale: float = 1.0) -> Figure:
     """The picture (see the module docstring). `image`, if given, must have the camera's
-    aspect ratio (it is resized to the panel); `width` is the panel width (default: the
-    calibration's width, at most 960)."""
+    aspect ratio (it is resized to the panel); `width` is the panel width, 64 to 8192
+    (default: the calibration's width, at most 960; a camera narrower than 64 pixels needs
+    `width`)."""
     if layer_scale is None:
         layer_scale = max(2.0, round(camera.width / 40))
     if not (np.isfinite(layer_scale) and layer_scale > 0):
         raise RectonnxError(f"--layer-scale must be a positive number, got {layer_scale}")
     if kernel < 2 or kernel > 15:
         raise RectonnxError(f"--kernel must be between 2 and 15, got {kernel}")
+    if not width and camera.width < MIN_PANEL:  # the default width is the camera's
+        raise RectonnxError(
+            f"{camera.source or 'camera'}: the camera's image is {camera.width}x"
+            f"{camera.height} pixels, too small to draw (the panels must be at least "
+            f"{MIN_PANEL} pixels wide); pass width={MIN_PANEL} or more to draw it enlarged")
     pw = int(width) if width else min(camera.width, 960)
-    if pw < 64 or pw > 8192:
-        raise RectonnxError(f"--width must be between 64 and 8192 pixels, got {pw}")
+    if pw < MIN_PANEL or pw > MAX_PANEL:
+        raise RectonnxError(f"--width must be between {MIN_PANEL} and {MAX_PANEL} pixels, "
+                            f"got {pw}")
     ph = max(1, round(pw * camera.height / camera.width))
     k = (pw / camera.width, ph / camera.height)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from decimal import Decimal
 
 from ..errors import RectonnxError
 from ..version import __version__
@@ -52,14 +53,36 @@ def _crop(text: str) -> tuple[int, int, int, int]:
     return x, y, w, h
 
 
-def _up(text: str) -> tuple[float, float, float]:
+def _nonzero_literal(text: str) -> bool:
+    """Whether a number that float() read as zero was written as a non-zero one."""
     try:
-        v = tuple(float(t) for t in text.split(","))
+        return Decimal(text) != 0
+    except ArithmeticError:  # decimal.InvalidOperation: a spelling only float() reads
+        return False
+
+
+def _up(text: str) -> tuple[float, float, float]:
+    """'X,Y,Z' -> three floats: a direction of any finite non-zero length (1e200,0,0 and
+    1e-300,0,0 are the x axis; Camera.with_up normalises without overflow)."""
+    parts = [t.strip() for t in text.split(",")]
+    try:
+        v = tuple(float(t) for t in parts)
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"expected X,Y,Z, got '{text}'") from e
-    if len(v) != 3 or not all(math.isfinite(t) for t in v) or not any(v):
+    why = ""
+    if len(v) != 3:
+        why = f"{len(v)} number{'' if len(v) == 1 else 's'}"
+    elif not all(math.isfinite(t) for t in v):
+        bad = next(p for p, t in zip(parts, v, strict=True) if not math.isfinite(t))
+        why = f"{bad} is not a finite number" if bad.lower().lstrip("+-") in (
+            "inf", "infinity", "nan") else f"{bad} is too large for a float"
+    elif not any(v):
+        tiny = [p for p in parts if _nonzero_literal(p)]  # 1e-400: below the least float
+        why = f"{tiny[0]} is too small for a float, it reads as 0" if tiny else \
+            "a zero vector has no direction"
+    if why:
         raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, not all zero, "
-                                         f"got '{text}'")
+                                         f"got '{text}' ({why})")
     return v  # type: ignore[return-value]
 
 
@@ -132,8 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "in the rewritten model; check reads it from there)")
         sp.add_argument("--up", type=_up, metavar="X,Y,Z",
                         help="the world's up direction in the camera frame, which the kernels "
-                             "keep vertical (default: the calibration's; -y for formats "
-                             "without one, WoodScape's from its extrinsics)")
+                             "keep vertical: three finite numbers, not all zero, of any length "
+                             "(default: the calibration's; -y for formats without one, "
+                             "WoodScape's from its extrinsics)")
         if size:
             sp.add_argument("--input-size", type=_size, metavar="WxH",
                             help="network input size; the (cropped) camera image is resized "
@@ -211,9 +235,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     sh = sub.add_parser("show", help="draw the rectified kernels of a calibration (PNG)",
                         description="Draw kernel footprints over the image, regular (cyan) vs "
-                                    "rectified (red), and a heat map of the largest offset.")
+                                    "rectified (red), and a heat map of the largest offset. "
+                                    "The picture is always a PNG (rectonnx's own encoder, "
+                                    "with or without Pillow).")
     sh.add_argument("calib", help="calibration file")
-    sh.add_argument("-o", "--output", required=True, metavar="PNG", help="output PNG path")
+    sh.add_argument("-o", "--output", required=True, metavar="PNG",
+                    help="output PNG path: its name ends in .png (any case) or has no "
+                         "extension; another extension (.jpg, ...) is refused, convert the "
+                         "PNG afterwards")
     sh.add_argument("--image", metavar="IMG",
                     help="draw over this image from the camera (PNG; any format with Pillow)")
     sh.add_argument("--layer-scale", type=_positive, metavar="S",
@@ -221,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default: calibration width / 40)")
     sh.add_argument("--kernel", type=int, default=3, metavar="K", help="kernel size (default 3)")
     sh.add_argument("--width", type=int, metavar="PX",
-                    help="width of each panel (default: calibration width, at most 960)")
+                    help="width of each panel, 64 to 8192 (default: calibration width, at "
+                         "most 960; needed for a calibration narrower than 64 pixels)")
     sh.add_argument("--columns", type=int, default=8, metavar="N",
                     help="kernels per row of the grid (default 8)")
     sh.add_argument("--orientation", choices=["up", "image"], default="up",

@@ -23,6 +23,9 @@ else is required, unknown keys are an error):
     equidistant, equisolid, stereographic, orthographic     ideal fisheyes (no params)
     equirectangular, cylindrical                panoramic targets (no params)
 
+A model without parameters may leave `params` out (or give {} or []); every other model
+needs the field, even if all of its parameters default.
+
 theta is the angle off the optical axis (atan2(|xy|, z), so rays past 90 degrees are
 covered); r = |m|. `rectonnx calib convert IN OUT.json` writes this format from any other,
 and reading it back gives the identical camera (floats are written with repr precision).
@@ -37,8 +40,8 @@ import numpy as np
 
 from ...errors import RectonnxError
 from ..base import Camera, default_up
-from ..registry import lens_from_params
-from .fields import Fields, build
+from ..registry import LENSES, lens_from_params
+from .fields import Fields, build, join
 
 VERSION = 1
 
@@ -59,12 +62,28 @@ def read(doc: Any, where: str, camera: int = 0) -> Camera:
     if not (A[0, 0] > 0 and A[1, 1] > 0):
         raise RectonnxError(f"{top.field('pixel_matrix')}: focal lengths (diagonal) must be "
                             f"positive, got {A[0, 0]}, {A[1, 1]}")
-    lens = lens_from_params(top.str("model"), top.sub("params"))
+    lens = lens_from_params(top.str("model"), _params(top))
     up = top.nums("up", 3) if top.has("up") else default_up()
-    if not np.linalg.norm(up) > 0:
+    if not np.any(up):  # finite (nums checks it); any length: Camera normalises it safely
         raise RectonnxError(f"{top.field('up')}: must be a non-zero vector")
     return build(where, Camera, lens=lens, width=top.int("width"), height=top.int("height"),
                  A=A, c=top.nums("principal_point", 2), up=up, source=where)
+
+
+def _params(top: Fields) -> Fields:
+    """The `params` mapping. A model without parameters (equidistant, ...) may leave it
+    out or give an empty list; a model with parameters must have it, even where they all
+    default to 0, so that a file which lost its coefficients is not read as ideal."""
+    model = top.doc.get("model")
+    keys = LENSES[model].keys if isinstance(model, str) and model in LENSES else None
+    raw = top.doc.get("params", [])
+    if keys is None and not top.has("params") or keys == () and raw == []:
+        # no parameters, or an unknown model that lens_from_params names
+        return Fields({}, top.file, join(top.path, "params"))
+    if keys and not top.has("params"):
+        raise RectonnxError(f"{top.where}: missing field 'params' (model '{model}' takes "
+                            f"{', '.join(keys)})")
+    return top.sub("params")
 
 
 def dumps(camera: Camera) -> str:
