@@ -487,7 +487,7 @@ def _fuzz_module():
 
 
 @pytest.mark.parametrize("target", ["calib-json", "calib-bytes", "calib-text", "onnx-bytes",
-                                    "onnx-struct"])
+                                    "onnx-struct", "onnx-model", "metadata"])
 def test_short_fuzz_run_has_no_crash(target):
     """tools/fuzz.py, 150 inputs per target (the full job runs 10,000 by hand): every input
     is either accepted or refused with a RectonnxError; nothing else escapes."""
