@@ -111,3 +111,5 @@ def test_a_rewritten_model_is_not_rewritten_again(tmp_path, capsys):
     assert not twice.exists()
     assert main(["info", str(once), str(CALIB), "--input-size", "640x483"]) == 0
     assert "already rewritten by rectonnx" in capsys.readouterr().out
+    with pytest.raises(RectonnxError, match="was already rewritten by rectonnx"):
+        rewrite(once, load_camera(CALIB), input_size=(483, 640))
