@@ -3,7 +3,8 @@ the rectified forms of pooling, ConvTranspose and nearest Resize (`ops`).
 
 settings checked -> camera as the network sees it (up, crop, resize)
   -> prepare (load, opset >= 19, fix the image input's spatial size, fold constants, shapes)
-  -> trace (where every tensor sits in the image)
+  -> trace (where every tensor sits in the image); a merge whose inputs' sizes disagree
+     at this input size is an error naming it and the sizes the model accepts (sizes.py)
   -> decide every candidate node, in the main graph and every If / Loop body (decide.py)
   -> lower the plans: Convs first, then the other kinds (lower.py; the ConvTranspose form
      contains a 1x1 Conv, which the Conv step must not see)
@@ -24,6 +25,7 @@ import onnx_ir as ir
 from ..cameras import Camera
 from ..errors import RectonnxError
 from ..graph.prepare import graphs, prepare
+from ..graph.sizes import clash_message, first_clash
 from ..graph.trace import trace
 from ..settings import Settings
 from . import provenance
@@ -64,6 +66,9 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
             " Conv layers rectified); rewrite the original model instead")
     graph = irm.graph
     maps = trace(graph, shapes, prep.image)
+    clash = first_clash(graph, shapes)
+    if clash is not None:
+        raise RectonnxError(clash_message(clash, maps, camera.height, camera.width))
     taken = {v.name for g in graphs(graph) for n in g for v in n.outputs if v is not None}
     taken |= {v.name for v in graph.inputs}
     taken |= {name for g in graphs(graph) for name in g.initializers}

@@ -272,6 +272,17 @@ def _resize_dynamic() -> onnx.ModelProto:
                       inputs=[H.make_tensor_value_info("sizes", TensorProto.INT64, [4])])
 
 
+def _skip_at_a_size_it_cannot_take() -> onnx.ModelProto:
+    """x -> Conv stride 3 -> nearest upsample x3, added to x: at width 64 the strided path
+    comes back 66 wide (ceil(64 / 3) * 3), as FPN / U-Net skips do at odd sizes."""
+    w3 = numpy_helper.from_array(np.ones((3, 3, 3, 3), np.float32) / 27, "w3")
+    sc = numpy_helper.from_array(np.array([1, 1, 3, 3], np.float32), "sc")
+    return conv_model(pre="z", inits=[w3, sc], extra=[
+        H.make_node("Conv", ["x", "w3"], ["d"], strides=[3, 3], pads=[1] * 4, name="down"),
+        H.make_node("Resize", ["d", "", "sc"], ["u"], mode="nearest", name="up"),
+        H.make_node("Add", ["x", "u"], ["z"], name="merge")])
+
+
 def _custom_op() -> onnx.ModelProto:
     return conv_model(pre="z", extra=[H.make_node("Warp", ["x"], ["z"], domain="com.acme",
                                                   name="warp")],
@@ -321,6 +332,10 @@ def _conv_1d_kernel_attr() -> onnx.ModelProto:
 # (row id, builder or raw bytes, what the one-line message must contain)
 MODEL_ROWS = [
     ("not-onnx", b"this is a text file, not a model\n" * 10, "not a readable ONNX model"),
+    ("size-the-model-cannot-take", _skip_at_a_size_it_cannot_take,
+     "node 'merge' (Add): its inputs are 64x48 and 66x48 at input size 64x48, so the model "
+     "cannot run at this size (onnxruntime fails there too); it downsamples by 3x3 (WxH): give "
+     "--input-size with sides that are multiples of that, e.g. 63x48 or 66x48"),
     ("truncated-protobuf", MODEL.read_bytes()[:5000], "not a readable ONNX model"),
     ("empty-file", b"", "empty-file.onnx: not an ONNX model"),
     ("no-conv", _no_conv, "no Conv was rectified (0 Conv layers)"),
