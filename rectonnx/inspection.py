@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import onnx_ir as ir
 
 from .cameras import Camera
 from .errors import RectonnxError
-from .graph.prepare import image_input_proto, load_proto
+from .graph.prepare import image_input_proto, image_layout, load_proto, spatial_axes
 from .rewriter import Report, rewrite
 
 DEFAULT_SIZE = (512, 512)  # (H, W) assumed by `info` for a model of dynamic size
@@ -21,8 +22,9 @@ DEFAULT_SIZE = (512, 512)  # (H, W) assumed by `info` for a model of dynamic siz
 def model_input_size(model: onnx.ModelProto) -> tuple[int, int] | None:
     """The image input's fixed (H, W), or None when it is dynamic."""
     dims = image_input_proto(model).type.tensor_type.shape.dim
+    ah, aw = spatial_axes(image_layout(ir.from_proto(model)))
     hw = [d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None
-          for d in dims[2:]]
+          for d in (dims[ah], dims[aw])]
     return None if None in hw else (int(hw[0]), int(hw[1]))
 
 

@@ -47,6 +47,7 @@ LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
 # ONNX formulations of the rectified pooling and Resize (graph/emit_ops.py; ConvTranspose
 # has the two gather layouts only), measured against each other by tools/bench_ops.py
 OPS_FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
+LAYOUTS = ("auto", "nchw", "nhwc")  # of the image input (auto: read from the graph)
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -119,6 +120,7 @@ class Settings:
     transpose_form: str = DEFAULT_TRANSPOSE_FORM  # rectified ConvTranspose form
     upsample_anchor: str = DEFAULT_UPSAMPLE_ANCHOR  # rectified nearest Resize anchor
     ops_formulation: str = "deformconv"  # ONNX form of rectified pooling / Resize
+    layout: str = "auto"  # the image input's: nchw, nhwc, or read from the graph
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
     # not a knob: filled in by `checked`, so equal settings compare equal
@@ -180,6 +182,7 @@ class Settings:
             transpose_form=_choice(self.transpose_form, TRANSPOSE_FORMS, "transpose_form"),
             upsample_anchor=_choice(self.upsample_anchor, UPSAMPLE_ANCHORS, "upsample_anchor"),
             ops_formulation=_choice(self.ops_formulation, OPS_FORMULATIONS, "ops_formulation"),
+            layout=_choice(self.layout, LAYOUTS, "layout"),
             mixed_max_ratio=float(self.mixed_max_ratio), _checked=True)
 
     def as_dict(self) -> dict:

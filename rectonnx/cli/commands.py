@@ -145,7 +145,8 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
         model = rewrite(src, raw, input_size=args.input_size, include=args.include,
                         exclude=args.exclude, orientation=args.orientation, scale=args.scale,
                         report=report, ops=args.ops, min_offset=args.min_offset,
-                        depthwise=not args.no_depthwise, **_crop_up(args))
+                        depthwise=not args.no_depthwise, layout=args.layout,
+                        **_crop_up(args))
     for w in caught:
         if issubclass(w.category, RuntimeWarning):  # numpy arithmetic, not the user's concern
             _log(args, f"rectonnx: note: {w.message}", 2)

@@ -181,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("--exclude", metavar="REGEX",
                     help="never rectify nodes where REGEX is found in the node name or the "
                          "torch module path")
+    rw.add_argument("--layout", choices=["auto", "nchw", "nhwc"], default="auto",
+                    help="the image input's layout (default auto: channels-last when every "
+                         "node reading it is a Transpose (0, 3, 1, 2), as tf2onnx / Keras / "
+                         "TFLite exports have it)")
     rw.add_argument("--orientation", choices=["up", "image"], default="up",
                     help="kernel rows follow the camera's up direction (default) or the "
                          "image's local x axis")

@@ -10,7 +10,7 @@ of the same type and shape (the weights' values are never needed by either).
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ import onnx_ir.passes.common
 
 from ..errors import RectonnxError
 from ..paths import check_input_file
+from ..settings import LAYOUTS
 
 MIN_OPSET = 19
 MIN_IR_VERSION = 9  # the IR version that came with opset 19
@@ -178,7 +179,8 @@ def upgrade_opset(model: ir.Model) -> ir.Model:
 
 
 def image_input(model: ir.Model) -> ir.Value:
-    """The model's one rank-4 (NCHW) input that is not an initializer."""
+    """The model's one rank-4 input (NCHW, or NHWC: `image_layout`) that is not an
+    initializer."""
     inits = set(model.graph.initializers)
     cands = [i for i in model.graph.inputs if i.name not in inits
              and i.shape is not None and len(i.shape) == 4]
@@ -189,19 +191,60 @@ def image_input(model: ir.Model) -> ir.Value:
     return cands[0]
 
 
-def fix_input(model: ir.Model, height: int, width: int) -> ir.Value:
+TO_NCHW = [0, 3, 1, 2]  # the Transpose a channels-last model makes its NCHW tensors with
+
+
+def _to_nchw(node: ir.Node) -> bool:
+    perm = node.attributes.get("perm")
+    return node.op_type == "Transpose" and perm is not None and list(perm.as_ints()) == TO_NCHW
+
+
+def image_layout(model: ir.Model, layout: str = "auto") -> str:
+    """'nchw' or 'nhwc': the image input's layout. 'auto' reads it from the graph: an input
+    that every consumer transposes with perm (0, 3, 1, 2) is channels-last (tf2onnx, Keras
+    and TFLite converters write that), any other input channels-first."""
+    if layout != "auto":
+        if layout not in LAYOUTS:
+            raise RectonnxError(f"layout must be one of {LAYOUTS}, got '{layout}'")
+        return layout
+    uses = [u.node for u in image_input(model).uses()]
+    return "nhwc" if uses and all(_to_nchw(n) for n in uses) else "nchw"
+
+
+def image_starts(model: ir.Model, layout: str) -> list[ir.Value]:
+    """Where the NCHW image begins: the input itself, or (channels-last) the outputs of the
+    Transposes that make it NCHW."""
+    image = image_input(model)
+    if layout == "nchw":
+        return [image]
+    starts = [u.node.outputs[0] for u in image.uses() if _to_nchw(u.node)]
+    if not starts or len(starts) != len(image.uses()):
+        raise RectonnxError(f"model input '{image.name}' is read as channels-last (NHWC), but "
+                            "not every node that reads it is a Transpose with perm (0, 3, 1, "
+                            "2); give --layout nchw, or re-export the model")
+    return starts
+
+
+def spatial_axes(layout: str) -> tuple[int, int]:
+    """The image input's (H, W) axes."""
+    return (1, 2) if layout == "nhwc" else (2, 3)
+
+
+def fix_input(model: ir.Model, height: int, width: int, layout: str = "nchw") -> ir.Value:
     """Fix the image input's spatial size (in place); returns the image input.
 
     Every other tensor's recorded shape is cleared: stale shapes from the export would
     contradict the new size (shape inference records the new ones)."""
     image = image_input(model)
     dims = list(image.shape)
-    for d, v in ((dims[2], height), (dims[3], width)):
+    ah, aw = spatial_axes(layout)
+    for d, v in ((dims[ah], height), (dims[aw], width)):
         if isinstance(d, int) and d not in (0, v):
-            raise RectonnxError(f"model input '{image.name}' has a fixed size {dims[2]}"
-                                f"x{dims[3]} (HxW) but the camera is {height}x{width};"
+            raise RectonnxError(f"model input '{image.name}' has a fixed size {dims[ah]}"
+                                f"x{dims[aw]} (HxW) but the camera is {height}x{width};"
                                 " re-export with that size or pass --input-size to match")
-    image.shape = ir.Shape([dims[0], dims[1], height, width])
+    dims[ah], dims[aw] = height, width
+    image.shape = ir.Shape(dims)
     for g in graphs(model.graph):
         outs = {id(v) for v in g.outputs}
         for node in g:
@@ -380,14 +423,17 @@ class Prepared:
     image: ir.Value
     shapes: Shapes  # with batch 1: every spatial size static
     folded: int
+    layout: str = "nchw"  # the image input's
+    starts: list[ir.Value] = field(default_factory=list)  # where the NCHW image begins
 
 
 def prepare(model: onnx.ModelProto | ir.Model | str | Path, height: int, width: int,
-            fold: bool = True) -> Prepared:
+            fold: bool = True, layout: str = "auto") -> Prepared:
     """Load, upgrade, fix the input to `height` x `width`, then fold and infer shapes until
-    nothing more folds."""
+    nothing more folds. `layout`: the image input's ('auto': read from the graph)."""
     irm = upgrade_opset(load_model(model))
-    image = fix_input(irm, height, width)
+    layout = image_layout(irm, layout)
+    image = fix_input(irm, height, width, layout)
     static_batch = isinstance(image.shape[0], int)
     folded = 0
     for _ in range(_FOLD_ROUNDS):
@@ -407,4 +453,4 @@ def prepare(model: onnx.ModelProto | ir.Model | str | Path, height: int, width: 
             old = list(v.shape) if v.shape is not None and len(v.shape) == len(s) \
                 else [None] * len(s)
             v.shape = ir.Shape([d if d is not None else o for d, o in zip(s, old, strict=True)])
-    return Prepared(irm, image, shapes, folded)
+    return Prepared(irm, image, shapes, folded, layout, image_starts(irm, layout))

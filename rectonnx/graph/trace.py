@@ -381,8 +381,12 @@ def _rule(node: ir.Node, ins: list[Map | None], shapes: Shapes) -> Map | None:
                                                               "this op is not traced")
 
 
-def trace(graph: ir.Graph, shapes: Shapes, image: ir.Value) -> dict[str, Map]:
-    """Maps of every tensor reachable from `image` (subgraphs too), keyed by value name."""
-    maps: dict[str, Map] = {image.name: IDENTITY}
+def trace(graph: ir.Graph, shapes: Shapes, image: ir.Value | list[ir.Value]
+          ) -> dict[str, Map]:
+    """Maps of every tensor reachable from `image` (subgraphs too), keyed by value name.
+    `image` is the NCHW image, or the values where it begins (a channels-last model's
+    Transposes to NCHW: prepare.image_starts)."""
+    starts = image if isinstance(image, list) else [image]
+    maps: dict[str, Map] = {v.name: IDENTITY for v in starts}
     _trace_graph(graph, shapes, maps)
     return maps

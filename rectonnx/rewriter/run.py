@@ -57,7 +57,7 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     settings = Settings.build(settings, **knobs)
     camera = settings.network_camera(camera, input_size)
     report = report if report is not None else Report()
-    prep = prepare(model, camera.height, camera.width)
+    prep = prepare(model, camera.height, camera.width, layout=settings.layout)
     irm, shapes = prep.model, prep.shapes
     if provenance.is_rewritten(irm):
         raise RectonnxError(
@@ -65,7 +65,7 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
             f"rectonnx (its metadata says so: {irm.metadata_props.get('rectonnx.converted_layers')}"
             " Conv layers rectified); rewrite the original model instead")
     graph = irm.graph
-    maps = trace(graph, shapes, prep.image)
+    maps = trace(graph, shapes, prep.starts)
     clash = first_clash(graph, shapes)
     if clash is not None:
         raise RectonnxError(clash_message(clash, maps, camera.height, camera.width))

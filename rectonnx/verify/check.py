@@ -27,11 +27,12 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import onnx_ir as ir
 from onnx import numpy_helper
 
 from ..cameras import Camera
 from ..errors import RectonnxError
-from ..graph.prepare import image_input_proto, load_proto
+from ..graph.prepare import image_input_proto, image_layout, load_proto
 from ..rewriter import provenance, rewrite
 from ..settings import Settings
 from .deform_conv import deform_conv, torch_deform_conv
@@ -131,7 +132,7 @@ def _nested_deform_convs(graph: onnx.GraphProto, inside: bool = False) -> list[s
 
 
 def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
-                size: tuple[int, int], seed: int,
+                size: tuple[int, int], seed: int, layout: str,
                 say: Callable[[str], None]) -> dict[str, np.ndarray] | None:
     """3. Both models run on one seeded input; returns every tensor a DeformConv reads or
     writes in the rewritten run (None when it did not run)."""
@@ -145,9 +146,11 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
         raise RectonnxError(f"check needs a float32 image input, '{inp.name}' is "
                             f"{onnx.TensorProto.DataType.Name(inp.type.tensor_type.elem_type)}")
     dims = inp.type.tensor_type.shape.dim
-    c = dims[1].dim_value if dims[1].HasField("dim_value") and dims[1].dim_value > 0 else 3
+    ca = 3 if layout == "nhwc" else 1
+    c = dims[ca].dim_value if dims[ca].HasField("dim_value") and dims[ca].dim_value > 0 else 3
     n = dims[0].dim_value if dims[0].HasField("dim_value") and dims[0].dim_value > 0 else 1
-    x = np.random.default_rng(seed).random((n, c, h, w), dtype=np.float32)
+    shape = (n, h, w, c) if layout == "nhwc" else (n, c, h, w)
+    x = np.random.default_rng(seed).random(shape, dtype=np.float32)
     inits = {t.name for t in out.graph.initializer}
     capture: list[str] = []
     for n in _deform_convs(out):
@@ -260,7 +263,8 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
     _provenance(res, out, camera, settings, size, recorded)
     say("rewriting the original again")
     _reproduction(res, orig, out, camera, settings, size)
-    vals = _end_to_end(res, orig, out, size, seed, say)
+    layout = image_layout(ir.from_proto(out), settings.layout)
+    vals = _end_to_end(res, orig, out, size, seed, layout, say)
     if vals is not None:
         _per_layer(res, out, vals, tolerance, use_torch, say)
     return res
