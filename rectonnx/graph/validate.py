@@ -68,8 +68,13 @@ def validate_model(model: onnx.ModelProto, where: str = "model") -> None:
         raise RectonnxError(f"{where}: text field {bad} is not valid UTF-8 (corrupt file?)")
     g = model.graph
     ctx = checker.C.CheckerContext()
-    ctx.ir_version = model.ir_version or onnx.IR_VERSION
-    ctx.opset_imports = {o.domain or "": int(o.version) for o in model.opset_import}
+    try:
+        ctx.ir_version = model.ir_version or onnx.IR_VERSION
+        ctx.opset_imports = {o.domain or "": int(o.version) for o in model.opset_import}
+    except (TypeError, ValueError, OverflowError) as e:  # out of the checker's int range
+        raise RectonnxError(f"{where}: its IR version {model.ir_version} or opset versions "
+                            f"{[int(o.version) for o in model.opset_import]} are not valid "
+                            "(corrupt file?)") from e
     lex = checker.C.LexicalScopeContext()
     known = {i.name for i in g.initializer} | {i.name for i in g.input}
     for t in g.initializer:

@@ -113,3 +113,12 @@ def test_a_rewritten_model_is_not_rewritten_again(tmp_path, capsys):
     assert "already rewritten by rectonnx" in capsys.readouterr().out
     with pytest.raises(RectonnxError, match="was already rewritten by rectonnx"):
         rewrite(once, load_camera(CALIB), input_size=(483, 640))
+
+
+def test_an_ir_version_out_of_range_is_refused(camera):
+    """Found by the fuzz job (onnx-bytes): a flipped bit in ir_version made the checker's
+    context raise a TypeError (exit 3)."""
+    m = onnx.load(str(MODEL))
+    m.ir_version = 2 ** 62
+    with pytest.raises(RectonnxError, match="IR version .* are not valid"):
+        rewrite(m, camera)
