@@ -91,6 +91,15 @@ def _layer_table(layers, offsets: bool = True) -> str:
     return _table(rows)
 
 
+def _merge_table(merges) -> str:
+    """The merges whose inputs sit apart (odd input sizes): how far, and whose place."""
+    rows = [("merge", "op", "inputs apart (image px)", "(input px)", "takes the place of")]
+    for m in merges:
+        rows.append((m.name, m.op, f"{m.misalignment:.2f}", f"{m.input_pixels:.2f}",
+                     f"input {m.place} ({m.why})"))
+    return _table(rows)
+
+
 # ---------------------------------------------------------------- shared steps
 
 
@@ -191,6 +200,8 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     if args.verbosity >= 1 and report.layers:
         print(_layer_table(report.layers), file=sys.stderr)
+    if args.verbosity >= 1 and report.merges:
+        print(_merge_table(report.merges), file=sys.stderr)
     w, h = report.settings["input_size"]
     meta = {p.key: p.value for p in model.metadata_props}
     _log(args, f"settings: {meta.get('rectonnx.settings')}; calibration sha256 "
@@ -246,6 +257,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"{args.model}: {len(rep.layers)} Conv layers, traced {what}")
     if rep.layers:
         print(_layer_table(rep.layers, offsets=ins.with_camera))
+    if rep.merges:
+        print(_merge_table(rep.merges))
     for wmsg in ins.warnings:
         print(f"warning: {' '.join(wmsg.split())}")
     n = len(rep.converted)

@@ -10,7 +10,8 @@ fx trace both build these; `merge` is their one rule for element-wise and channe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 
 @dataclass(frozen=True)
@@ -27,13 +28,27 @@ class AxisMap:
 
 @dataclass(frozen=True)
 class SpatialMap:
-    """Where a tensor's (row, column) indices sit in the image."""
+    """Where a tensor's (row, column) indices sit in the image. `resampled`: the tensor is
+    a Resize's output, and the (y, x) scales of the map it was resized from (a merge then
+    takes the other input's place, and measures in those coarser pixels; not part of
+    equality)."""
 
     y: AxisMap
     x: AxisMap
+    resampled: tuple[float, float] | None = field(default=None, compare=False)
 
     def then(self, sy: float, ty: float, sx: float, tx: float) -> SpatialMap:
         return SpatialMap(self.y.then(sy, ty), self.x.then(sx, tx))
+
+    def as_resampled(self, source: SpatialMap) -> SpatialMap:
+        """The same place, marked as a Resize's output from `source`."""
+        return replace(self, resampled=(abs(source.y.scale), abs(source.x.scale)))
+
+    def pixel(self, axis: int) -> float:
+        """The size of one of this tensor's own pixels along `axis` (0: y, 1: x), in image
+        pixels: for a Resize's output, the pixel of the map it was resized from."""
+        own = abs((self.y, self.x)[axis].scale)
+        return max(own, self.resampled[axis]) if self.resampled is not None else own
 
 
 @dataclass(frozen=True)
@@ -78,9 +93,44 @@ IDENTITY = SpatialMap(AxisMap(1.0, 0.0), AxisMap(1.0, 0.0))
 Map = SpatialMap | Untraced | Stopped | _Global
 
 
-def merge(node: str, op: str, maps: list[Map], size: tuple[int, int] | None = None) -> Map:
+MAX_MISALIGNMENT = 4.0  # coarser-input pixels past which a merge is an error (see merge)
+WARN_MISALIGNMENT = 0.5  # coarser-input pixels past which `rewrite` warns
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """How far apart the inputs of one merge sit: the largest distance, over the whole
+    map, between where two inputs put the same pixel, in image pixels and in pixels of the
+    coarser input; `place` is the input whose place the result takes."""
+
+    node: str
+    op: str
+    image_px: float
+    input_px: float
+    place: int
+    why: str
+
+
+def _apart(a: AxisMap, b: AxisMap, n: int | None) -> float:
+    """Largest |position difference| of index 0 .. n-1 (linear: at the ends)."""
+    if n is None:
+        return abs(a.shift - b.shift)
+    return max(abs(a.shift - b.shift), abs((a.scale - b.scale) * (n - 1) + a.shift - b.shift))
+
+
+def merge(node: str, op: str, maps: list[Map], size: tuple[int, int] | None = None,
+          record: Callable[[Alignment], None] | None = None) -> Map:
     """The map of an element-wise or channel merge (node `node`, op `op`) of tensors with
-    `maps`, of spatial `size` (H, W) if known. Disagreeing inputs give `Untraced`."""
+    `maps`, of spatial `size` (H, W) if known.
+
+    The policy (README: Merges of tensors that sit at different places): the result takes
+    the place of the input that did not come through a resize (the one the network resized
+    the other to match: an FPN's lateral, a U-Net's skip), else of the finest input (the
+    first of equals). How far the inputs sit apart is measured over the whole map and
+    passed to `record`. Odd sizes shift the first pixel by less than one pixel of the
+    coarser input and stretch the map by a few over its length (a resize to a size rounded
+    up or down); past one pixel at the first pixel or MAX_MISALIGNMENT over the map, the
+    inputs are not the same grid and the place is unknown: `Untraced`, naming the node."""
     for mp in maps:
         if isinstance(mp, Untraced):
             return mp
@@ -93,24 +143,33 @@ def merge(node: str, op: str, maps: list[Map], size: tuple[int, int] | None = No
         return stopped[0] if all(st == stopped[0] for st in stopped) else stopped[0].plain()
     if not real:
         return GLOBAL
-    first = real[0]
-    for mp in real[1:]:
-        for ax, (a, b) in enumerate(((first.y, mp.y), (first.x, mp.x))):
+    if len(real) == 1:
+        return real[0]
+    native = [i for i, mp in enumerate(real) if mp.resampled is None]
+    pool = native or list(range(len(real)))
+    place = min(pool, key=lambda i: real[i].y.scale + real[i].x.scale)
+    ref = real[place]
+    why = ("not resized" if native and len(native) < len(real) else
+           "the finest" if len({(m.y.scale, m.x.scale) for m in real}) > 1 else "the first")
+    worst_img = worst_in = 0.0
+    for mp in real:
+        for ax, (a, b) in enumerate(((ref.y, mp.y), (ref.x, mp.x))):
             axis = "yx"[ax]
-            tol = max(a.scale, b.scale) * (1 + 1e-6)
-            if size is None:
-                bad = abs(a.scale - b.scale) > 1e-6 * max(a.scale, b.scale) or \
-                    abs(a.shift - b.shift) > tol
-            else:
-                n = size[ax]
-                bad = max(abs(a.shift - b.shift),
-                          abs(a.scale * (n - 1) + a.shift - b.scale * (n - 1) - b.shift)) > tol
-            if bad:
+            coarse = max(ref.pixel(ax), mp.pixel(ax))
+            if size is None and abs(a.scale - b.scale) > 1e-6 * coarse:
+                return Untraced(node, op, f"its inputs have different scales along {axis} "
+                                          f"({a.scale:g} vs {b.scale:g}) and no static size")
+            px = _apart(a, b, None if size is None else size[ax])
+            start = abs(a.shift - b.shift)
+            if start > coarse * (1 + 1e-6) or px > MAX_MISALIGNMENT * coarse * (1 + 1e-6):
                 return Untraced(node, op, (
                     f"its inputs sit at different places in the image along {axis} (scale "
-                    f"{a.scale:g} shift {a.shift:g} vs scale {b.scale:g} shift {b.shift:g}, "
-                    "more than one input pixel apart)"))
-    n = len(real)
-    return SpatialMap(
-        AxisMap(sum(mp.y.scale for mp in real) / n, sum(mp.y.shift for mp in real) / n),
-        AxisMap(sum(mp.x.scale for mp in real) / n, sum(mp.x.shift for mp in real) / n))
+                    f"{a.scale:g} shift {a.shift:g} vs scale {b.scale:g} shift {b.shift:g}: "
+                    f"{start / coarse:.3g} input pixels apart at the first pixel, "
+                    f"{px / coarse:.3g} at most; rounding odd sizes explains up to 1 and "
+                    f"{MAX_MISALIGNMENT:g})"))
+            if px > worst_img:
+                worst_img, worst_in = px, px / coarse
+    if record is not None:
+        record(Alignment(node, op, worst_img, worst_in, place, why))
+    return ref

@@ -33,7 +33,16 @@ import numpy as np
 import onnx_ir as ir
 
 from ..errors import RectonnxError
-from ..geometry.maps import GLOBAL, IDENTITY, Map, SpatialMap, Stopped, Untraced, merge
+from ..geometry.maps import (
+    GLOBAL,
+    IDENTITY,
+    Alignment,
+    Map,
+    SpatialMap,
+    Stopped,
+    Untraced,
+    merge,
+)
 from ..geometry.windows import resize_axis, transpose_shift, window_shift
 from .nodes import (
     Shapes,
@@ -109,7 +118,7 @@ def _resize(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
                                    ra.nearest_mode, hw_in[ax - 2], hw_out[ax - 2],
                                    scales[ax - 2], r)
     (ay, by), (ax_, bx) = per_axis[2], per_axis[3]
-    return m.then(ay, by, ax_, bx)
+    return m.then(ay, by, ax_, bx).as_resampled(m)
 
 
 def _pad(node: ir.Node, m: SpatialMap, shapes: Shapes) -> Map:
@@ -201,6 +210,7 @@ def _reshape(node: ir.Node, m: Map, shapes: Shapes) -> Map:
 
 
 Rule = Callable[[ir.Node, SpatialMap, Shapes], Map]
+Record = Callable[[Alignment], None] | None
 SPATIAL_RULES: dict[str, Rule] = {
     **{op: _windowed for op in WINDOWED},
     "ConvTranspose": _conv_transpose,
@@ -227,11 +237,12 @@ def _subgraphs(node: ir.Node) -> list[ir.Graph]:
     return out
 
 
-def _trace_if(node: ir.Node, maps: dict[str, Map], shapes: Shapes) -> list[Map | None]:
+def _trace_if(node: ir.Node, maps: dict[str, Map], shapes: Shapes,
+              record: Record) -> list[Map | None]:
     branches = [node.attributes[k].as_graph() for k in ("then_branch", "else_branch")
                 if k in node.attributes]
     for g in branches:
-        _trace_graph(g, shapes, maps)
+        _trace_graph(g, shapes, maps, record)
     outs: list[Map | None] = []
     for i, v in enumerate(node.outputs):
         got = [maps.get(g.outputs[i].name) for g in branches]
@@ -241,18 +252,19 @@ def _trace_if(node: ir.Node, maps: dict[str, Map], shapes: Shapes) -> list[Map |
             outs.append(Untraced(node.name, "If", f"output {i} comes from the image in one "
                                  "branch only"))
         else:
-            outs.append(merge(node.name, "If", got, spatial_shape(shapes, v)))
+            outs.append(merge(node.name, "If", got, spatial_shape(shapes, v), record))
     return outs
 
 
-def _trace_loop(node: ir.Node, maps: dict[str, Map], shapes: Shapes) -> list[Map | None]:
+def _trace_loop(node: ir.Node, maps: dict[str, Map], shapes: Shapes,
+                record: Record) -> list[Map | None]:
     body = node.attributes["body"].as_graph()
     n_carried = len(node.inputs) - 2
     start = [maps.get(v.name) if v is not None else None for v in node.inputs[2:]]
     for i, mp in enumerate(start):
         if mp is not None:
             maps[body.inputs[2 + i].name] = mp
-    _trace_graph(body, shapes, maps)
+    _trace_graph(body, shapes, maps, record)
     changed = [i for i in range(n_carried)
                if maps.get(body.outputs[1 + i].name) != start[i]
                or shapes.get(body.outputs[1 + i].name) != shapes.get(body.inputs[2 + i].name)]
@@ -261,7 +273,7 @@ def _trace_loop(node: ir.Node, maps: dict[str, Map], shapes: Shapes) -> list[Map
                        "image (or its size) between iterations")
         for i in changed:
             maps[body.inputs[2 + i].name] = why
-        _trace_graph(body, shapes, maps)
+        _trace_graph(body, shapes, maps, record)
     outs: list[Map | None] = []
     for i, _ in enumerate(node.outputs):
         if i < n_carried:
@@ -273,10 +285,11 @@ def _trace_loop(node: ir.Node, maps: dict[str, Map], shapes: Shapes) -> list[Map
     return outs
 
 
-def _trace_graph(graph: ir.Graph, shapes: Shapes, maps: dict[str, Map]) -> None:
+def _trace_graph(graph: ir.Graph, shapes: Shapes, maps: dict[str, Map],
+                 record: Record = None) -> None:
     for node in graph:  # onnx graphs are stored in topological order
         if node.op_type in ("If", "Loop") and node.domain in ("", "ai.onnx"):
-            outs = (_trace_if if node.op_type == "If" else _trace_loop)(node, maps, shapes)
+            outs = (_trace_if if node.op_type == "If" else _trace_loop)(node, maps, shapes, record)
             for v, mp in zip(node.outputs, outs, strict=True):
                 if mp is not None:
                     maps[v.name] = mp
@@ -286,7 +299,7 @@ def _trace_graph(graph: ir.Graph, shapes: Shapes, maps: dict[str, Map]) -> None:
             for g in subs:
                 for v in g.inputs:
                     maps[v.name] = Untraced(node.name, node.op_type, "not traced into")
-                _trace_graph(g, shapes, maps)
+                _trace_graph(g, shapes, maps, record)
         ins = [maps.get(v.name) if v is not None else None for v in node.inputs]
         reads_outer = any(isinstance(maps.get(v.name), SpatialMap)
                           for g in subs for n in g for v in n.inputs
@@ -294,7 +307,7 @@ def _trace_graph(graph: ir.Graph, shapes: Shapes, maps: dict[str, Map]) -> None:
         if all(mp is None for mp in ins) and not reads_outer:
             continue
         try:
-            out = _rule(node, ins, shapes) if not subs else Untraced(
+            out = _rule(node, ins, shapes, record) if not subs else Untraced(
                 node.name, node.op_type, "this op is not traced")
         except RectonnxError as e:
             out = Untraced(node.name, node.op_type, str(e))
@@ -303,7 +316,8 @@ def _trace_graph(graph: ir.Graph, shapes: Shapes, maps: dict[str, Map]) -> None:
                 maps[v.name] = out
 
 
-def _rule(node: ir.Node, ins: list[Map | None], shapes: Shapes) -> Map | None:
+def _rule(node: ir.Node, ins: list[Map | None], shapes: Shapes,
+          record: Record = None) -> Map | None:
     op = node.op_type if node.domain in ("", "ai.onnx") else f"{node.domain}::{node.op_type}"
     size = spatial_shape(shapes, node.outputs[0]) if node.outputs else None
     if op in SPATIAL_RULES:
@@ -316,17 +330,19 @@ def _rule(node: ir.Node, ins: list[Map | None], shapes: Shapes) -> Map | None:
             return m
         return SPATIAL_RULES[op](node, m, shapes)
     if op in UNARY and op not in ELEMENTWISE:
-        return ins[0] if ins[0] is not None else merge(node.name, op, [mp for mp in ins if mp])
+        return ins[0] if ins[0] is not None else merge(node.name, op, [mp for mp in ins if mp],
+                                                       record=record)
     if op in ELEMENTWISE:
         out = merge(node.name, op, [mp for v, mp in zip(node.inputs, ins, strict=True)
-                                    if mp is not None and not _is_broadcast(shapes, v)], size)
+                                    if mp is not None and not _is_broadcast(shapes, v)], size,
+                    record)
         if isinstance(out, Stopped) and out.flat is not None and any(
                 shapes.get(v.name) != shapes.get(node.outputs[0].name)
                 for v, mp in zip(node.inputs, ins, strict=True) if mp is out):
             return out.plain()  # broadcast into a bigger tensor: no longer the same order
         return out
     if op == "Concat":
-        out = merge(node.name, op, [mp for mp in ins if mp is not None], size)
+        out = merge(node.name, op, [mp for mp in ins if mp is not None], size, record)
         if isinstance(out, Stopped):
             return out.plain()
         if _channel_axis_ok(node, 1) or not isinstance(out, SpatialMap):
@@ -381,12 +397,13 @@ def _rule(node: ir.Node, ins: list[Map | None], shapes: Shapes) -> Map | None:
                                                               "this op is not traced")
 
 
-def trace(graph: ir.Graph, shapes: Shapes, image: ir.Value | list[ir.Value]
-          ) -> dict[str, Map]:
+def trace(graph: ir.Graph, shapes: Shapes, image: ir.Value | list[ir.Value],
+          alignments: list[Alignment] | None = None) -> dict[str, Map]:
     """Maps of every tensor reachable from `image` (subgraphs too), keyed by value name.
     `image` is the NCHW image, or the values where it begins (a channels-last model's
-    Transposes to NCHW: prepare.image_starts)."""
+    Transposes to NCHW: prepare.image_starts). Every merge of inputs at more than one place
+    is appended to `alignments` (geometry.maps.merge has the policy)."""
     starts = image if isinstance(image, list) else [image]
     maps: dict[str, Map] = {v.name: IDENTITY for v in starts}
-    _trace_graph(graph, shapes, maps)
+    _trace_graph(graph, shapes, maps, None if alignments is None else alignments.append)
     return maps

@@ -105,7 +105,7 @@ def _resize_map(m, mode: str, align, sf, recompute, in_shape, out_shape):
         if sf is not None and not recompute:
             s = float(sf if np.isscalar(sf) else sf[ax - 2])
         per.append(resize_axis(mode_, ctm, "floor", in_shape[ax], out_shape[ax], s))
-    return m.then(per[0][0], per[0][1], per[1][0], per[1][1])
+    return m.then(per[0][0], per[0][1], per[1][0], per[1][1]).as_resampled(m)
 
 
 def _interp_map(node: torch.fx.Node, m, in_shape, out_shape):

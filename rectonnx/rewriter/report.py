@@ -43,12 +43,26 @@ class OpReport:
 
 
 @dataclass
+class MergeReport:
+    """A merge (Add, Concat, ...) whose inputs sit at different places in the image: how far
+    apart over the whole map, and whose place the result takes (geometry.maps.merge)."""
+
+    name: str
+    op: str
+    misalignment: float  # largest distance between the inputs' positions, image pixels
+    input_pixels: float  # the same in pixels of the coarser input
+    place: int  # the input whose place the result takes
+    why: str  # 'not resized', 'the finest' or 'the first'
+
+
+@dataclass
 class Report:
     """The pass's summary: one entry per Conv node, plus the settings used."""
 
     layers: list[LayerReport] = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     ops: list[OpReport] = field(default_factory=list)  # pooling / ConvTranspose / Resize
+    merges: list[MergeReport] = field(default_factory=list)  # misaligned merges only
 
     @property
     def converted(self) -> list[LayerReport]:
@@ -56,4 +70,5 @@ class Report:
 
     def as_dict(self) -> dict:
         return {"settings": self.settings, "layers": [asdict(r) for r in self.layers],
-                "ops": [asdict(r) for r in self.ops]}
+                "ops": [asdict(r) for r in self.ops],
+                "merges": [asdict(r) for r in self.merges]}

@@ -16,6 +16,7 @@ in-graph to the input's batch size.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ import onnx_ir as ir
 
 from ..cameras import Camera
 from ..errors import RectonnxError
+from ..geometry.maps import WARN_MISALIGNMENT, Alignment
 from ..graph.prepare import graphs, prepare
 from ..graph.sizes import clash_message, first_clash
 from ..graph.trace import trace
@@ -31,7 +33,24 @@ from ..settings import Settings
 from . import provenance
 from .decide import Plan, decide, kind_of
 from .lower import Context, conv_entry, explicit_dilated_same, lower_conv, lower_op, op_entry
-from .report import Report
+from .report import MergeReport, Report
+
+
+def report_merges(alignments: list[Alignment], report: Report) -> None:
+    """The merges whose inputs sit apart, into the report; a warning for each past
+    WARN_MISALIGNMENT pixels of the coarser input (each merge once: a body traced twice
+    records it twice)."""
+    seen = set()
+    for a in alignments:
+        if a.image_px <= 1e-9 or a.node in seen:
+            continue
+        seen.add(a.node)
+        report.merges.append(MergeReport(a.node, a.op, a.image_px, a.input_px, a.place, a.why))
+        if a.input_px > WARN_MISALIGNMENT:
+            warnings.warn(f"{a.op} '{a.node}': its inputs sit up to {a.image_px:.2f} image "
+                          f"pixels ({a.input_px:.2f} pixels of the coarser input) apart, as "
+                          "odd input sizes make them; the result takes the place of input "
+                          f"{a.place} ({a.why})", stacklevel=3)
 
 
 def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
@@ -65,10 +84,12 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
             f"rectonnx (its metadata says so: {irm.metadata_props.get('rectonnx.converted_layers')}"
             " Conv layers rectified); rewrite the original model instead")
     graph = irm.graph
-    maps = trace(graph, shapes, prep.starts)
+    alignments: list[Alignment] = []
+    maps = trace(graph, shapes, prep.starts, alignments)
     clash = first_clash(graph, shapes)
     if clash is not None:
         raise RectonnxError(clash_message(clash, maps, camera.height, camera.width))
+    report_merges(alignments, report)
     taken = {v.name for g in graphs(graph) for n in g for v in n.outputs if v is not None}
     taken |= {v.name for v in graph.inputs}
     taken |= {name for g in graphs(graph) for name in g.initializers}
