@@ -21,8 +21,8 @@ PKG = ROOT / "rectonnx"
 
 # rank of each top-level part of the package: a module may import ranks <= its own
 RANK = {"errors": 0, "version": 0, "paths": 0, "cameras": 1, "geometry": 2, "offsets": 2,
-        "settings": 3, "graph": 4, "files": 4, "rewriter": 5, "verify": 6, "inspection": 6,
-        "cli": 7, "__main__": 8}
+        "boxes": 2, "settings": 3, "graph": 4, "files": 4, "rewriter": 5, "verify": 6,
+        "inspection": 6, "cli": 7, "__main__": 8}
 REFERENCE_MAY_IMPORT = {"errors", "version", "paths", "cameras", "geometry", "settings",
                         "reference"}
 PASS = ("cameras", "geometry", "settings", "graph", "rewriter")
@@ -139,5 +139,8 @@ def test_the_public_api_stays_importable():
         assert callable(getattr(rectonnx, name)), name
     assert callable(rectonnx.reference.rectify_module)
     assert callable(rectonnx.offsets.sample_points)
+    import rectonnx.boxes
+
+    assert callable(rectonnx.boxes.boxes_to_image) and callable(rectonnx.boxes.boxes_from_ltrb)
     with pytest.raises(AttributeError):
         rectonnx.no_such_name  # noqa: B018

@@ -135,3 +135,23 @@ def boxes_to_image(camera: Camera, boxes: np.ndarray, orientation: str = "up",
                          n=n) for b in boxes]
     aabb = np.stack([enclosing_box(p) for p in polys]) if polys else np.zeros((0, 4))
     return polys, aabb
+
+
+def boxes_from_ltrb(camera: Camera, points: np.ndarray, ltrb: np.ndarray,
+                    orientation: str = "up", scale: float = 1.0, n: int = 16
+                    ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Boxes of an FCOS-style head: at image point `points` (N, 2) the distances `ltrb`
+    (N, 4) from that point to the box's left, top, right and bottom sides, in rectified
+    pixels of the point's own frame (what a rewritten detector regresses there), to their
+    fisheye polygons (a rectangle on the point's tangent plane, offset from the point) and
+    enclosing boxes (N, 4) as (x0, y0, x1, y1)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    ltrb = np.asarray(ltrb, dtype=np.float64).reshape(-1, 4)
+    polys = []
+    for p, (left, top, right, bottom) in zip(points, ltrb, strict=True):
+        frame = local_frame(camera, p, orientation=orientation, scale=scale)
+        outline = rectangle((left + right, top + bottom), 0.0, n)
+        uv, _ = frame.to_image(outline + np.array([(right - left) / 2, (bottom - top) / 2]))
+        polys.append(uv)
+    aabb = np.stack([enclosing_box(p) for p in polys]) if polys else np.zeros((0, 4))
+    return polys, aabb

@@ -124,3 +124,34 @@ def test_no_frame_outside_the_lens_domain(cam):
     """A point outside the camera's valid domain has no frame: a clear error."""
     with pytest.raises(RectonnxError, match="no rectified frame"):
         B.local_frame(cam, (-5000.0, -5000.0))
+
+
+@pytest.mark.parametrize("point,ltrb", [((150.0, 110.0), (6.0, 15.0, 20.0, 4.0)),
+                                        ((40.0, 190.0), (12.0, 5.0, 3.0, 18.0))],
+                         ids=["near the centre", "near the border"])
+def test_an_fcos_box_lands_on_the_object_it_was_regressed_for(cam, point, ltrb):
+    """A detector at `point` regresses the distances to the sides of an object it sees in
+    its rectified patch. Render that object (a rectangle on the point's tangent plane, the
+    plane written out here with the camera's own rays and up direction, not the module's
+    frame) into the fisheye image; the polygon boxes_from_ltrb draws covers it (IoU > 0.95)
+    and its enclosing box is the object's."""
+    from rectonnx.boxes import boxes_from_ltrb, polygon_mask
+
+    left, top, right, bottom = ltrb
+    c, _ = cam.unproject(np.array(point))
+    down = -cam.up - (-cam.up @ c) * c
+    ey = down / np.linalg.norm(down)
+    ex = np.cross(ey, c)
+    pix, _ = _pixel_scale(cam, point)  # one rectified pixel on the tangent plane
+    rays, ok = cam.unproject(cam.pixel_grid())
+    d = rays @ c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = rays / d[..., None] - c
+    x, y = q @ ex / pix, q @ ey / pix
+    obj = ok & (d > 0) & (x >= -left) & (x <= right) & (y >= -top) & (y <= bottom)
+    polys, aabb = boxes_from_ltrb(cam, np.array([point]), np.array([ltrb]), n=64)
+    drawn = polygon_mask(polys[0], cam.width, cam.height)
+    iou = (drawn & obj).sum() / (drawn | obj).sum()
+    assert iou > 0.95, iou
+    ys, xs = np.nonzero(obj)
+    np.testing.assert_allclose(aabb[0], [xs.min(), ys.min(), xs.max(), ys.max()], atol=1.5)

@@ -7,7 +7,8 @@ rectified on both sides, and the rewrite changes the output by far more than the
 
 The default suite runs LR-ASPP MobileNetV3 (both exporters) and the backbone-only /
 head-only ablation on DeepLabV3 MobileNetV3 (LR-ASPP's head is all 1x1) at 161x224; every
-model x exporter at 241x320 is `slow` (tools/run_zoo.py prints the table).
+model x exporter at 241x320 is `slow` (tools/run_zoo.py prints the table), and so are the
+detection architectures (zoo.DETECTION) at 320x242 and an FPN at 1280x966.
 """
 
 from __future__ import annotations
@@ -63,3 +64,17 @@ def test_fcn_resnet50_ablation(include, exclude, exporter, woodscape, workdir):
                 exclude=exclude)
     _check(r, min_change=5 * zoo.TOL)
     assert 0 < r.converted < 18
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("exporter", zoo.EXPORTERS)
+@pytest.mark.parametrize("name", list(zoo.DETECTION))
+def test_detection_zoo_at_the_cameras_quarter_size(name, exporter, woodscape, workdir):
+    """Detectors, U-Nets and decoders at 320x242 (1280x966 / 4: not a multiple of 32), whose
+    skips merge maps a fraction of a pixel apart (issue 15)."""
+    _check(zoo.run(name, exporter, woodscape, (242, 320), workdir))
+
+
+@pytest.mark.slow
+def test_fpn_at_the_cameras_full_size(woodscape, workdir):
+    _check(zoo.run("resnet18_fpn", "dynamo", woodscape, (966, 1280), workdir))

@@ -69,8 +69,155 @@ class FcosMaps(nn.Module):
         return tuple(outs)
 
 
+class Outputs(nn.Module):
+    """A module's outputs as a tuple (dicts and lists do not export)."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        y = self.net(x)
+        y = tuple(y.values()) if isinstance(y, dict) else y
+        return tuple(y) if isinstance(y, list | tuple) else (y,)
+
+
+class RetinaNetMaps(nn.Module):
+    """RetinaNet backbone + FPN + both heads' raw per-level maps (no anchors, no NMS)."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.backbone, self.head = net.backbone, net.head
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        cls, reg = self.head.classification_head, self.head.regression_head
+        return tuple(t for f in self.backbone(x).values()
+                     for t in (cls.cls_logits(cls.conv(f)), reg.bbox_reg(reg.conv(f))))
+
+
+class RpnMaps(nn.Module):
+    """Faster R-CNN (MobileNetV3-FPN) backbone + FPN + RPN head maps."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.backbone, self.rpn = net.backbone, net.rpn.head
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        logits, boxes = self.rpn(list(self.backbone(x).values()))
+        return tuple(logits + boxes)
+
+
+class SsdMaps(nn.Module):
+    """SSDlite backbone + both heads' per-level maps."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.backbone, self.head = net.backbone, net.head
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        feats = list(self.backbone(x).values())
+        heads = (self.head.classification_head, self.head.regression_head)
+        return tuple(m(f) for h in heads for m, f in zip(h.module_list, feats, strict=True))
+
+
+def _cbr(cin: int, cout: int, stride: int = 1, pad: int = 1, act: type = nn.ReLU):
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, pad), nn.BatchNorm2d(cout), act())
+
+
+class UNet(nn.Module):
+    """A small U-Net: stride-2 encoders (padding 1 and 0), decoders that resize to the
+    skip's size (`interpolate(size=...)`, bilinear and nearest) and concatenate."""
+
+    def __init__(self):
+        super().__init__()
+        self.e1, self.e2, self.e3 = _cbr(3, 8), _cbr(8, 16, 2, 1), _cbr(16, 32, 2, 0)
+        self.d2, self.d1, self.out = _cbr(48, 16), _cbr(24, 8), nn.Conv2d(8, 2, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a = self.e1(x)
+        b = self.e2(a)
+        c = self.e3(b)
+        up = nn.functional.interpolate(c, size=b.shape[-2:], mode="bilinear",
+                                       align_corners=False)
+        d = self.d2(torch.cat([up, b], 1))
+        up = nn.functional.interpolate(d, size=a.shape[-2:], mode="nearest")
+        return self.out(self.d1(torch.cat([up, a], 1)))
+
+
+class DeepLabV3Plus(nn.Module):
+    """A DeepLabV3+ style decoder on a ResNet-18 trunk: a dilated branch at stride 16,
+    resized to the stride-4 low-level features and concatenated with their 1x1 projection."""
+
+    def __init__(self):
+        super().__init__()
+        r = torchvision.models.resnet18(weights=None)
+        self.stem = nn.Sequential(r.conv1, r.bn1, r.relu, r.maxpool, r.layer1)
+        self.deep = nn.Sequential(r.layer2, r.layer3)
+        self.aspp = nn.Conv2d(256, 64, 3, padding=6, dilation=6)
+        self.low, self.dec = nn.Conv2d(64, 16, 1), nn.Conv2d(80, 8, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        low = self.stem(x)
+        high = nn.functional.interpolate(self.aspp(self.deep(low)), size=low.shape[-2:],
+                                         mode="bilinear", align_corners=False)
+        return self.dec(torch.cat([high, self.low(low)], 1))
+
+
+class YoloNeck(nn.Module):
+    """A YOLO-style stem and neck: Focus (space-to-depth by strided slices), SiLU, an SPP of
+    max-pools, a nearest upsample to the lateral's size and a concatenation."""
+
+    def __init__(self):
+        super().__init__()
+        self.stem, self.c2 = _cbr(12, 16, act=nn.SiLU), _cbr(16, 32, 2, act=nn.SiLU)
+        self.c3 = _cbr(32, 64, 2, act=nn.SiLU)
+        self.spp = nn.ModuleList([nn.MaxPool2d(k, 1, k // 2) for k in (5, 9, 13)])
+        self.reduce, self.out = nn.Conv2d(256, 64, 1), nn.Conv2d(32, 8, 1)
+        self.head = _cbr(96, 32, act=nn.SiLU)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([x[..., ::2, ::2], x[..., 1::2, ::2], x[..., ::2, 1::2],
+                       x[..., 1::2, 1::2]], 1)
+        a = self.stem(x)
+        b = self.c2(a)
+        c = self.c3(b)
+        c = self.reduce(torch.cat([c] + [p(c) for p in self.spp], 1))
+        up = nn.functional.interpolate(c, size=b.shape[-2:], mode="nearest")
+        return self.out(self.head(torch.cat([up, b], 1)))
+
+
+def _resnet18_fpn() -> nn.Module:
+    from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+
+    return Outputs(resnet_fpn_backbone(backbone_name="resnet18", weights=None,
+                                       trainable_layers=5))
+
+
+DETECTION = {  # the architectures fisheye detection users deploy (issue 15), raw outputs
+    "resnet18_fpn": _resnet18_fpn,
+    "retinanet_resnet50_fpn": lambda: RetinaNetMaps(
+        torchvision.models.detection.retinanet_resnet50_fpn(
+            weights=None, weights_backbone=None, num_classes=5)),
+    "fasterrcnn_mobilenet_v3_large_fpn": lambda: RpnMaps(
+        torchvision.models.detection.fasterrcnn_mobilenet_v3_large_fpn(
+            weights=None, weights_backbone=None, num_classes=5)),
+    "ssdlite320_mobilenet_v3_large": lambda: SsdMaps(
+        torchvision.models.detection.ssdlite320_mobilenet_v3_large(
+            weights=None, weights_backbone=None, num_classes=5)),
+    "unet": UNet,
+    "deeplabv3plus_resnet18": DeepLabV3Plus,
+    "yolo_neck": YoloNeck,
+}
+
+
 def build(name: str, seed: int = 0) -> nn.Module:
     torch.manual_seed(seed)
+    if name in DETECTION:
+        wrapped: nn.Module = DETECTION[name]()
+        if not isinstance(wrapped, Outputs):
+            wrapped = Outputs(wrapped)
+        randomize_norms(wrapped, seed)
+        return wrapped.eval()
     if name == "fcos_resnet50_fpn":
         net = torchvision.models.detection.fcos_resnet50_fpn(weights=None, weights_backbone=None,
                                                              num_classes=91)
