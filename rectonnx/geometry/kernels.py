@@ -24,6 +24,19 @@ image orientation has no such pole (it follows the lens's local x direction ever
 Locations where any regular tap, the centre, or a rectified tap falls outside the camera's
 valid domain (or a tap is 90 degrees or more from the centre) keep the regular kernel: their
 offsets are zero, and `LayerOffsets.fallback` counts them.
+
+Size bound: a layer's stored field is at most `MAX_FIELD_BYTES`. The interpolation error
+grows with the kernel (the offsets of the outer taps of a k x k kernel scale with k), so for
+large kernels the step would collapse to dense: a 31x31 Conv at 320x320 on a fisheye stored
+787 MB of offsets and took 7 GB and 97 s to compute them. Where the tolerance needs a finer
+step than the budget allows, the step stops at the finest one that fits (starting coarser
+than `max_step` where even that does not fit) and `LayerOffsets.capped` is set; the
+measured error is then above the tolerance, and `interp_error` reports it. The budget also
+bounds the time and the memory of the computation: the taps evaluated, at the nodes and
+cell centres of every step tried, are at most about 2.7 x those of the stored nodes. It is
+far above every ordinary layer (the largest field in the zoo, the fixtures and PP-OCRv4 is
+34.6 MB, PP-OCRv4's x8 nearest Resize as a 15x15 kernel at 120x160; the largest Conv field
+is 1.9 MB), so those are unchanged.
 """
 
 from __future__ import annotations
@@ -40,6 +53,8 @@ ORIENTATIONS = ("up", "image")
 POLE_MARGIN_DEG = 20.0
 _POLE_EPS = 1e-3
 _CHUNK_POINTS = 1 << 21  # taps per vectorised chunk, bounds memory on large first layers
+MAX_FIELD_BYTES = 64 << 20  # a layer's stored (coarse) offsets, float32 (module docstring)
+INTERP_TOLERANCE = 0.01  # input-feature pixels: the coarse field's interpolation error bound
 
 
 def _pair(v, what: str) -> tuple[float, float]:
@@ -209,6 +224,7 @@ class LayerOffsets:
     max_abs: float  # largest offset component, input-feature pixels
     interp_error: float  # largest interpolation error measured at cell centres
     pole_error: float = 0.0  # the same, inside the pole margins (not held to the tolerance)
+    capped: bool = False  # the size bound kept the step coarser than the tolerance needs
 
     def dense(self) -> np.ndarray:
         return upsample_align_corners(self.coarse, self.out_size)
@@ -253,9 +269,16 @@ def _nodes(n: int, step: int) -> np.ndarray:
     return np.linspace(0.0, n - 1, -(-(n - 1) // step) + 1) if n > 1 else np.zeros(1)
 
 
+def field_bytes(geom: ConvGeometry, step: int) -> int:
+    """Bytes of the float32 coarse field of `geom` stored at `step`."""
+    (kh, kw), (ho, wo) = geom.kernel, geom.out_size
+    return 4 * 2 * kh * kw * len(_nodes(ho, step)) * len(_nodes(wo, step))
+
+
 def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
-                  orientation: str = "up", tolerance: float = 0.01, max_step: int = 16,
-                  pole_margin_deg: float = POLE_MARGIN_DEG) -> LayerOffsets:
+                  orientation: str = "up", tolerance: float = INTERP_TOLERANCE,
+                  max_step: int = 16, pole_margin_deg: float = POLE_MARGIN_DEG,
+                  max_bytes: int | None = MAX_FIELD_BYTES) -> LayerOffsets:
     """The offsets of a conv layer, from the layer's own footprint in the image.
 
     Evaluated on a coarse grid of output positions and interpolated bilinearly: the step
@@ -265,9 +288,17 @@ def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
     "up" orientation, cells within `pole_margin_deg` of the up/down poles, where the kernel
     orientation turns a full circle around the pole (a singularity no finite sampling
     follows; its error is reported as `pole_error`). `tolerance=0` computes the dense field.
+
+    The stored field stays within `max_bytes` (None: no bound; module docstring): the step
+    does not halve past the finest one that fits, and starts coarser than `max_step` where
+    that does not fit. The result is then `capped` when the tolerance was not met.
     """
     ho, wo = geom.out_size
     step = max(1, int(max_step)) if tolerance > 0 else 1
+    bounded = tolerance > 0 and max_bytes is not None
+    if bounded:
+        while field_bytes(geom, step) > max_bytes and step < max(ho, wo):
+            step *= 2
     while True:
         ny, nx = _nodes(ho, step), _nodes(wo, step)
         coarse, valid = field_at(camera, geom, ny, nx, scale, orientation)
@@ -287,14 +318,14 @@ def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
             near_pole = cos_up > np.cos(np.radians(pole_margin_deg))
         err = float(diff[ok & ~near_pole].max()) if (ok & ~near_pole).any() else 0.0
         pole_err = float(diff[ok & near_pole].max()) if (ok & near_pole).any() else 0.0
-        if err <= tolerance:
+        if err <= tolerance or (bounded and field_bytes(geom, step // 2) > max_bytes):
             break
         step //= 2
     coarse32 = coarse.astype(np.float32)
     return LayerOffsets(coarse=np.ascontiguousarray(coarse32), out_size=(ho, wo), step=step,
                         fallback=float((~valid).mean()),
                         max_abs=float(np.abs(coarse32).max()) if coarse32.size else 0.0,
-                        interp_error=err, pole_error=pole_err)
+                        interp_error=err, pole_error=pole_err, capped=err > tolerance)
 
 
 def _cell_centres(f: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ and the batch size the offsets are expanded to.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +16,13 @@ import onnx_ir as ir
 
 from ..cameras import Camera
 from ..errors import RectonnxError
-from ..geometry.kernels import ConvGeometry, LayerOffsets, layer_offsets
+from ..geometry.kernels import (
+    INTERP_TOLERANCE,
+    MAX_FIELD_BYTES,
+    ConvGeometry,
+    LayerOffsets,
+    layer_offsets,
+)
 from ..geometry.maps import SpatialMap
 from ..geometry.sampling import (
     TransposeSampling,
@@ -72,6 +79,17 @@ class Context:
         return self.offsets[geom]
 
 
+def warn_capped(node: ir.Node, lo: LayerOffsets) -> None:
+    """The warning of a layer whose offsets the size budget kept coarser than the
+    interpolation tolerance needs (geometry/kernels.py, `MAX_FIELD_BYTES`)."""
+    if lo.capped:
+        warnings.warn(
+            f"{node.op_type} '{node.name}': offsets stored every {lo.step} output pixels, the "
+            f"finest step within the {MAX_FIELD_BYTES >> 20} MiB bound on a layer's offsets; "
+            f"interpolation error {lo.interp_error:.3g} input-feature pixels, above the "
+            f"{INTERP_TOLERANCE:g} px tolerance", stacklevel=3)
+
+
 def explicit_dilated_same(node: ir.Node, shapes: Shapes) -> None:
     """A Conv's auto_pad SAME_* with dilation, written as the explicit pads it means:
     onnxruntime (1.32) refuses such a Conv, so even a 1x1 Conv that the pass leaves alone
@@ -120,6 +138,7 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
     if lo.max_abs < s.min_offset:
         entry.reason = f"offsets below min_offset ({lo.max_abs:.3g} < {s.min_offset:g} px)"
         return
+    warn_capped(node, lo)
     if geom not in ctx.values:
         (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
         oname = unique_name(
@@ -196,6 +215,7 @@ def _pool(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context)
     geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
     lo = layer_offsets(ctx.camera, geom, scale=ctx.settings.scale,
                        orientation=ctx.settings.orientation)
+    warn_capped(node, lo)
     kind = "max" if node.op_type == "MaxPool" else "avg"
     ws = pool_sampling(kind, lo.dense(), win.kernel, win.stride, win.dilation, win.pads, in_hw,
                        out_hw, bool(attr_int(node, "count_include_pad", 0)),
@@ -220,6 +240,7 @@ def _conv_transpose(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx
                               mo)
     lo = layer_offsets(ctx.camera, geom, scale=ctx.settings.scale,
                        orientation=ctx.settings.orientation)
+    warn_capped(node, lo)
     ts = TransposeSampling(lo.dense(), tw.kernel, tw.stride, tw.dilation, tw.pads, in_hw,
                            out_hw, form)
     bias = node.inputs[2] if len(node.inputs) > 2 else None
@@ -256,6 +277,7 @@ def _resize(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Contex
     anchor = ctx.settings.upsample_anchor
     lo = upsample_offsets(ctx.camera, mo, factors, sources, axis_maps, ctx.settings.scale,
                           ctx.settings.orientation, anchor)
+    warn_capped(node, lo)
     ws = upsample_sampling(lo.dense(), factors, sources, axis_maps,
                            spatial_shape(shapes, node.inputs[0]), anchor)
     form = ctx.settings.ops_formulation

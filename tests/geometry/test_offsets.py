@@ -13,6 +13,7 @@ from rectonnx.cameras.radial import RadialLens
 from rectonnx.geometry.kernels import (
     ConvGeometry,
     field_at,
+    field_bytes,
     layer_offsets,
     sample_points,
     upsample_align_corners,
@@ -254,3 +255,25 @@ def test_upsample_matches_onnx_resize_align_corners():
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
     (ort_out,) = run_ort(model, {"x": field[None]})
     np.testing.assert_allclose(upsample_align_corners(field, (17, 31)), ort_out[0], atol=1e-6)
+
+
+def test_the_size_bound_stops_the_step_and_is_reported(woodscape):
+    """Issue 20 item 5: `max_bytes` bounds the stored field. Above the bound the step stops
+    at the finest one that fits (or starts coarser than max_step), `capped` is set and the
+    measured error, above the tolerance, is reported; within it nothing changes."""
+    cam = woodscape.resized(80, 61)
+    geom = ConvGeometry((9, 9), (1, 1), (1, 1), (4, 4, 4, 4), (61, 80), AxisMap(1, 0),
+                        AxisMap(1, 0))
+    free = layer_offsets(cam, geom, max_bytes=None)
+    assert not free.capped and free.interp_error <= 0.01 and free.step <= 4
+    same = layer_offsets(cam, geom, max_bytes=free.coarse.nbytes)
+    assert same.step == free.step and not same.capped
+    np.testing.assert_array_equal(same.coarse, free.coarse)
+    budget = field_bytes(geom, 2 * free.step)
+    capped = layer_offsets(cam, geom, max_bytes=budget)
+    assert capped.capped and capped.step == 2 * free.step
+    assert capped.coarse.nbytes == budget and capped.interp_error > 0.01
+    tiny = layer_offsets(cam, geom, max_bytes=field_bytes(geom, 16) - 1)
+    assert tiny.capped and tiny.step == 32 and tiny.coarse.nbytes < field_bytes(geom, 16)
+    # the default bound is far above this layer's field
+    assert layer_offsets(cam, geom).step == free.step
