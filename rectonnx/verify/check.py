@@ -1,6 +1,6 @@
 """`rectonnx check`: is a rewritten model what the calibration says, and does it compute it?
 
-Given the original model, the calibration and the rewritten model, four checks:
+Given the original model, the calibration and the rewritten model, five checks:
 
 1. provenance: the rewritten model's metadata names this calibration (sha256 of the camera
    at the recorded input size) and settings;
@@ -15,12 +15,18 @@ Given the original model, the calibration and the rewritten model, four checks:
    torch is installed. The torch reference of the whole network (`reference.py`) needs the
    torch module, which cannot be rebuilt from ONNX alone, so it is not used here.
 
+5. geometry: for a seeded sample of output locations of every DeformConv, the image pixels
+   its taps read (its offsets as onnxruntime computed them, through the traced place of its
+   input in the image) form the regular tangent-plane grid the method promises, checked with
+   the camera alone (verify/geometry.py, none of the pass's kernel maths).
+
 The settings, the crop and the up direction come from the rewritten model's metadata
 (settings.Settings.from_metadata): `check` needs nothing but the three files.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,12 +37,25 @@ from onnx import numpy_helper
 
 from ..cameras import Camera
 from ..errors import RectonnxError
-from ..graph.prepare import image_input_proto, load_proto
-from ..rewriter import provenance, rewrite
+from ..geometry.kernels import INTERP_TOLERANCE, POLE_MARGIN_DEG
+from ..geometry.maps import SpatialMap
+from ..graph.nodes import window
+from ..graph.prepare import image_input_proto, load_proto, prepare
+from ..graph.trace import trace
+from ..rewriter import Report, provenance, rewrite
 from ..settings import Settings
 from .deform_conv import deform_conv, torch_deform_conv
+from .geometry import PARTS, tap_grid
 
 TOLERANCE = 1e-4  # per-layer max |ORT - reference| / max |reference|
+GRID_SAMPLES = 64  # output locations per layer whose taps the geometric check follows
+# The geometric check's limit, input-feature pixels, is this times the bound the layer's
+# offsets are stored with (README "How the offsets are stored": 0.01 px, or the larger error
+# the rewrite reports for a layer whose offsets were capped in size). A tap is off by at
+# most that bound at a coarse cell's centre; x2 for the bilinear error elsewhere in the
+# cell and the float32 Resize, x2 for the fitted grid (a least-squares fit can move the
+# largest residual up to twice a tap's own error), with a margin: 5.
+GRID_FACTOR = 5.0
 
 
 @dataclass
@@ -91,9 +110,13 @@ def _provenance(res: CheckResult, out: onnx.ModelProto, camera: Camera,
 
 
 def _reproduction(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
-                  camera: Camera, settings: Settings, size: tuple[int, int]) -> None:
-    """2. A fresh rewrite with the recorded settings gives the same model (or offsets)."""
-    again = rewrite(orig, camera, input_size=size, settings=settings)
+                  camera: Camera, settings: Settings, size: tuple[int, int]) -> Report:
+    """2. A fresh rewrite with the recorded settings gives the same model (or offsets);
+    returns that rewrite's report."""
+    report = Report()
+    with warnings.catch_warnings():  # the rewrite's own warnings, shown when it was written
+        warnings.simplefilter("ignore")
+        again = rewrite(orig, camera, input_size=size, settings=settings, report=report)
     same = again.SerializeToString() == out.SerializeToString()
     ref_inits = {i.name: i for i in again.graph.initializer if i.name.startswith("rectconv_")}
     out_inits = {i.name: i for i in out.graph.initializer if i.name.startswith("rectconv_")}
@@ -109,6 +132,7 @@ def _reproduction(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
                                worst, 1e-5, worst <= 1e-5,
                                "byte-identical model" if same else
                                f"{len(out_inits)} offset tensors compared"))
+    return report
 
 
 def _deform_convs(model: onnx.ModelProto) -> list[onnx.NodeProto]:
@@ -221,12 +245,193 @@ def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarra
                                    False, "no DeformConv found"))
 
 
+def _tensor(out: onnx.ModelProto, vals: dict[str, np.ndarray], name: str) -> np.ndarray:
+    for t in out.graph.initializer:
+        if t.name == name:
+            return numpy_helper.to_array(t)
+    return vals[name]
+
+
+def _stored_field(out: onnx.ModelProto, name: str) -> np.ndarray | None:
+    """The stored offsets behind a DeformConv's offsets input `name` (C, h, w): followed
+    back through the batch Expand, the mix+sample tap places Add and the coarse field's
+    Resize to an initializer (None where the graph is not of that form)."""
+    inits = {t.name: t for t in out.graph.initializer}
+    made = {o: n for n in out.graph.node for o in n.output}
+    for _ in range(8):
+        if name in inits:
+            a = numpy_helper.to_array(inits[name])
+            return a[0] if a.ndim == 4 else None
+        node = made.get(name)
+        if node is None or node.op_type not in ("Expand", "Add", "Resize", "Identity"):
+            return None
+        name = node.input[0]
+    return None
+
+
+def _grown(mask: np.ndarray, r: int) -> np.ndarray:
+    """`mask` (H, W) grown by r locations along each axis (a (2r+1)^2 square)."""
+    out = mask.copy()
+    for axis in (0, 1):
+        grown = out.copy()
+        n = out.shape[axis]
+        for sh in range(1, min(r, n - 1) + 1):
+            lo, hi = [slice(None)] * 2, [slice(None)] * 2
+            lo[axis], hi[axis] = slice(0, n - sh), slice(sh, n)
+            grown[tuple(hi)] |= out[tuple(lo)]
+            grown[tuple(lo)] |= out[tuple(hi)]
+        out = grown
+    return out
+
+
+def _grid_locations(out_hw: tuple[int, int], stored: np.ndarray | None, regular_eq: np.ndarray,
+                    centre_rays: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                    up: np.ndarray | None) -> np.ndarray:
+    """Output locations (H, W) where the stored offsets promise the method's grid: every
+    corner of their coarse cell rectified (not a fallback node, whose offsets are zero), and,
+    for orientation 'up' (`up` given), the cell's centre and the location itself outside
+    the pole margin. `regular_eq` (H, W): where every tap reads its regular place (used for
+    the fallback when the stored field is not found: then 16 locations around are left out,
+    the coarsest step the pass stores)."""
+    h, w = out_hw
+    oy, ox = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
+    if stored is not None and stored.shape[1:] == (h, w):
+        ok = ~np.all(stored == 0, axis=0)
+        cy, cx = oy, ox
+    elif stored is not None:
+        hc, wc = stored.shape[1:]
+        node_ok = ~np.all(stored == 0, axis=0)
+
+        def cells(n: int, m: int, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            if m < 2:
+                return np.zeros(len(o), int), o
+            d = (n - 1) / (m - 1)
+            k = np.minimum((o // d).astype(int), m - 2)
+            return k, (k + 0.5) * d
+
+        ky, cy = cells(h, hc, oy)
+        kx, cx = cells(w, wc, ox)
+        y1, x1 = np.minimum(ky + 1, hc - 1), np.minimum(kx + 1, wc - 1)
+        ok = (node_ok[np.ix_(ky, kx)] & node_ok[np.ix_(y1, kx)] & node_ok[np.ix_(ky, x1)]
+              & node_ok[np.ix_(y1, x1)])
+    else:
+        ok = ~_grown(regular_eq, 16)
+        cy, cx = oy, ox
+    if up is not None:
+        limit = np.cos(np.radians(POLE_MARGIN_DEG))
+        for yy, xx in ((cy, cx), (oy, ox)):
+            with np.errstate(invalid="ignore"):
+                near = np.abs(centre_rays(yy, xx) @ up) > limit
+            ok &= ~near
+    return ok
+
+
+def _geometry(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto, camera: Camera,
+              settings: Settings, size: tuple[int, int], vals: dict[str, np.ndarray],
+              report: Report, seed: int, say: Callable[[str], None]) -> None:
+    """5. The taps of a sample of locations of every DeformConv form the method's grid."""
+    cam = settings.network_camera(camera, size)
+    say("tracing the original model")
+    prep = prepare(orig, cam.height, cam.width)
+    maps = trace(prep.model.graph, prep.shapes, prep.image)
+    convs = {}
+    for node in prep.model.graph:
+        if node.op_type == "Conv" and node.domain in ("", "ai.onnx"):
+            convs[node.outputs[0].name] = node
+    bounds = {r.name: max(INTERP_TOLERANCE, r.interp_error) for r in report.converted}
+    what = "taps form a regular tangent-plane grid (max distance, input-feature px)"
+    for k, n in enumerate(_deform_convs(out)):
+        conv = convs.get(n.output[0])
+        if conv is None and not n.doc_string.startswith("RectConv"):
+            continue  # a rectified pooling / ConvTranspose / Resize (item 4 covers it)
+        m = maps.get(conv.inputs[0].name) if conv is not None else None
+        if conv is None or not isinstance(m, SpatialMap):
+            res.items.append(CheckItem(n.name, what, None, None, False,
+                                       "no Conv of the original model (with a traced input) "
+                                       "writes this DeformConv's output"))
+            continue
+        bound = bounds.get(n.name, INTERP_TOLERANCE)
+        item = _layer_grid(n, conv, m, prep.shapes, out, vals, cam, settings,
+                           GRID_FACTOR * bound, np.random.default_rng([seed, k]), what)
+        if bound > INTERP_TOLERANCE:
+            item.detail += (f"; limit from the layer's interpolation error {bound:.3g} px "
+                            "(offsets capped in size)")
+        res.items.append(item)
+
+
+def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelProto,
+                vals: dict[str, np.ndarray], cam: Camera, settings: Settings, limit: float,
+                rng: np.random.Generator, what: str) -> CheckItem:
+    win = window(conv, shapes)
+    (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
+    a = _attrs(n)
+    og = int(a.get("offset_group", 1))
+    dk = tuple(a.get("kernel_shape", (kh, kw)))
+    off = _tensor(out, vals, n.input[2]).astype(np.float64)[0]  # (2 * og * T', H, W)
+    h, w = off.shape[1:]
+    oy, ox = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64),
+                         indexing="ij")
+    if og == 1 and dk == (kh, kw):  # DeformConv form: the Conv's own window
+        ds, dd = tuple(a.get("strides", (1, 1))), tuple(a.get("dilations", (1, 1)))
+        dp = tuple(a.get("pads", (0, 0, 0, 0)))
+        ti, tj = np.meshgrid(np.arange(kh), np.arange(kw), indexing="ij")
+        base_y = oy[None] * ds[0] - dp[0] + (ti.reshape(-1) * dd[0])[:, None, None]
+        base_x = ox[None] * ds[1] - dp[1] + (tj.reshape(-1) * dd[1])[:, None, None]
+    elif dk == (1, 1) and og == kh * kw:  # mix+sample: tap t is offset group t of a 1x1
+        base_y = np.broadcast_to(oy * int(a.get("strides", (1, 1))[0]), (og, h, w))
+        base_x = np.broadcast_to(ox * int(a.get("strides", (1, 1))[1]), (og, h, w))
+    else:
+        return CheckItem(n.name, what, None, None, False,
+                         f"offset layout not understood (kernel {list(dk)}, offset_group {og}, "
+                         f"for a {kh}x{kw} Conv)")
+    fy = base_y + off[0::2]  # (T, H, W) input-feature positions the taps read
+    fx = base_x + off[1::2]
+    ti, tj = np.meshgrid(np.arange(kh), np.arange(kw), indexing="ij")
+    ry = oy[None] * sh - win.pads[0] + (ti.reshape(-1) * dh)[:, None, None]
+    rx = ox[None] * sw - win.pads[1] + (tj.reshape(-1) * dw)[:, None, None]
+    regular_eq = np.all((np.abs(fy - ry) < 1e-6) & (np.abs(fx - rx) < 1e-6), axis=0)
+
+    def image(fy_, fx_):
+        return np.stack([m.x.scale * fx_ + m.x.shift, m.y.scale * fy_ + m.y.shift], -1)
+
+    def centre_rays(yy, xx):
+        cy = yy * sh - win.pads[0] + dh * (kh - 1) / 2
+        cx = xx * sw - win.pads[1] + dw * (kw - 1) / 2
+        gx, gy = np.meshgrid(cx, cy)
+        rays, _ = cam.unproject(image(gy, gx))
+        return rays
+
+    up = cam.up if settings.orientation == "up" else None
+    ok = _grid_locations((h, w), _stored_field(out, n.input[2]), regular_eq, centre_rays, up)
+    cand = np.flatnonzero(ok)
+    if cand.size == 0:
+        return CheckItem(n.name, what, None, limit, True,
+                         "no location to follow: every one kept the regular kernel or lies "
+                         "within the pole margin")
+    pick = np.sort(rng.choice(cand, size=min(GRID_SAMPLES, cand.size), replace=False))
+    iy, ix = np.unravel_index(pick, (h, w))
+
+    def taps(yy, xx):  # (T, N) feature positions -> (N, kh, kw, 2) image pixels
+        return image(yy[:, iy, ix].T, xx[:, iy, ix].T).reshape(-1, kh, kw, 2)
+
+    grid = tap_grid(cam, taps(fy, fx), taps(ry, rx), (m.y.scale * dh, m.x.scale * dw),
+                    (m.y.scale, m.x.scale), settings.orientation, settings.scale)
+    worst = {p: float(np.max(getattr(grid, p))) for p in PARTS}
+    value = max(worst.values())
+    bad = int(np.sum(grid.worst() > limit))
+    detail = (f"{pick.size} of {cand.size} locations; " + ", ".join(
+        f"{p} {v:.3g}" for p, v in worst.items()))
+    if bad:
+        detail += f"; {bad} locations off the grid"
+    return CheckItem(n.name, what, value, limit, value <= limit, detail)
+
+
 def check(original: onnx.ModelProto | str | Path, camera: Camera,
           rewritten: onnx.ModelProto | str | Path, *, seed: int = 0, tolerance: float = TOLERANCE,
           use_torch: bool = True, progress: Callable[[str], None] | None = None,
           crop: tuple[int, int, int, int] | None = None,
           up: tuple[float, float, float] | None = None) -> CheckResult:
-    """Run the four checks of the module docstring. `camera` is the calibration as given to
+    """Run the five checks of the module docstring. `camera` is the calibration as given to
     `rewrite` (before its crop, up direction and resize, which are read from the metadata);
     `crop` / `up` replace the recorded ones (for models written before they were recorded)."""
     say = progress or (lambda s: None)
@@ -240,8 +445,9 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
     res = CheckResult(settings={**settings.as_dict(), "input_size": [size[1], size[0]]})
     _provenance(res, out, camera, settings, size, recorded)
     say("rewriting the original again")
-    _reproduction(res, orig, out, camera, settings, size)
+    report = _reproduction(res, orig, out, camera, settings, size)
     vals = _end_to_end(res, orig, out, size, seed, say)
     if vals is not None:
         _per_layer(res, out, vals, tolerance, use_torch, say)
+        _geometry(res, orig, out, camera, settings, size, vals, report, seed, say)
     return res
