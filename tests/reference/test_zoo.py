@@ -68,13 +68,15 @@ def test_fcn_resnet50_ablation(include, exclude, exporter, woodscape, workdir):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("exporter", zoo.EXPORTERS)
-@pytest.mark.parametrize("name", list(zoo.DETECTION))
+@pytest.mark.parametrize("name", [*zoo.DETECTION, "unet" + zoo.NHWC,
+                                  "resnet18_fpn" + zoo.NHWC])
 def test_detection_zoo_at_the_cameras_quarter_size(name, exporter, woodscape, workdir):
     """Detectors, U-Nets and decoders at 320x242 (1280x966 / 4: not a multiple of 32), whose
-    skips merge maps a fraction of a pixel apart (issue 15)."""
-    _check(zoo.run(name, exporter, woodscape, (242, 320), workdir))
+    skips merge maps a fraction of a pixel apart (issue 15), two of them also exported
+    channels-last: rewritten, `check` passes, and equal to the torch reference."""
+    _check(zoo.run(name, exporter, woodscape, (242, 320), workdir, check=True))
 
 
 @pytest.mark.slow
 def test_fpn_at_the_cameras_full_size(woodscape, workdir):
-    _check(zoo.run("resnet18_fpn", "dynamo", woodscape, (966, 1280), workdir))
+    _check(zoo.run("resnet18_fpn", "dynamo", woodscape, (966, 1280), workdir, check=True))

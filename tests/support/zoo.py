@@ -257,9 +257,27 @@ class Result:
     seconds: dict
 
 
+class ChannelsLast(nn.Module):
+    """An NCHW network behind an NHWC input, as tf2onnx / Keras / TFLite exports have it."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return self.net(x.permute(0, 3, 1, 2))
+
+
+NHWC = "_nhwc"  # a zoo name with this suffix: the same network, exported channels-last
+
+
 def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
-        include: str | None = None, exclude: str | None = None) -> Result:
-    """Build, export, rewrite, run in onnxruntime and compare with `rectify_module`."""
+        include: str | None = None, exclude: str | None = None,
+        check: bool = False) -> Result:
+    """Build, export, rewrite, run in onnxruntime and compare with `rectify_module`; with
+    `check`, also save the rewrite and run `rectonnx.check` on it (AssertionError if it
+    fails). `name` + NHWC: the network exported channels-last, compared with the reference
+    of the NCHW network."""
     import onnxruntime as ort
 
     from rectonnx import Report, rewrite
@@ -267,21 +285,37 @@ def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
 
     t = {}
     t0 = time.perf_counter()
-    net = build(name)
+    nhwc = name.endswith(NHWC)
+    net = build(name.removesuffix(NHWC))
     h, w = size
     x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))
     path = workdir / f"{name}_{exporter}_{h}x{w}.onnx"
     if not path.exists():  # the same seeded network: an earlier export can be reused
-        export(net, x, path, exporter)
+        if nhwc:
+            export(ChannelsLast(net).eval(), x.permute(0, 2, 3, 1).contiguous(), path,
+                   exporter)
+        else:
+            export(net, x, path, exporter)
     t["export"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     report = Report()
     model = rewrite(str(path), camera, input_size=size, include=include, exclude=exclude,
                     report=report)
     t["rewrite"] = time.perf_counter() - t0
+    if check:
+        from rectonnx import check as check_model
+        from rectonnx import save_model
+
+        out = workdir / f"{path.stem}_fisheye.onnx"
+        save_model(model, out)
+        res = check_model(path, camera, out, use_torch=False)
+        bad = [i for i in res.items if not i.ok]
+        if bad:
+            raise AssertionError(f"{name}/{exporter}: check failed: {bad}")
     t0 = time.perf_counter()
     sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    ours = sess.run(None, {sess.get_inputs()[0].name: x.numpy()})
+    feed = x.permute(0, 2, 3, 1).contiguous() if nhwc else x
+    ours = sess.run(None, {sess.get_inputs()[0].name: feed.numpy()})
     t["onnxruntime"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     with torch.no_grad():
