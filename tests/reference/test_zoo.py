@@ -68,7 +68,7 @@ def test_fcn_resnet50_ablation(include, exclude, exporter, woodscape, workdir):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("exporter", zoo.EXPORTERS)
-@pytest.mark.parametrize("name", [*zoo.DETECTION, "unet" + zoo.NHWC,
+@pytest.mark.parametrize("name", [*zoo.DETECTION, "fcos_resnet50_fpn", "unet" + zoo.NHWC,
                                   "resnet18_fpn" + zoo.NHWC])
 def test_detection_zoo_at_the_cameras_quarter_size(name, exporter, woodscape, workdir):
     """Detectors, U-Nets and decoders at 320x242 (1280x966 / 4: not a multiple of 32), whose
