@@ -15,20 +15,10 @@ from torch import nn
 from rectonnx import RectonnxError, Report, check, load_camera, rewrite, save_model
 from rectonnx.reference import rectify_module
 from tests.conftest import WOODSCAPE, randomize_batchnorm, relative_error, run_ort
+from tests.support.zoo import ChannelsLast
 
 H, W = 121, 160
 TOL = 1e-4
-
-
-class ChannelsLast(nn.Module):
-    """An NCHW network behind an NHWC input, as converters write it."""
-
-    def __init__(self, net: nn.Module):
-        super().__init__()
-        self.net = net
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x.permute(0, 3, 1, 2))
 
 
 @pytest.fixture(scope="module")

@@ -10,35 +10,19 @@ import warnings
 import onnx
 import pytest
 import torch
-from torch import nn
-from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
 
 from rectonnx import Report, check, load_camera, rewrite, save_model
 from rectonnx.reference import rectify_module
-from tests.conftest import WOODSCAPE, randomize_batchnorm, relative_error, run_ort
-from tests.support.zoo import export
+from tests.conftest import WOODSCAPE, relative_error, run_ort
+from tests.support.zoo import build, export
 
 H, W = 242, 320
 TOL = 1e-4
 
 
-class Levels(nn.Module):
-    """The FPN's levels as a tuple (its dict does not export)."""
-
-    def __init__(self, net: nn.Module):
-        super().__init__()
-        self.net = net
-
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return tuple(self.net(x).values())
-
-
 @pytest.mark.parametrize("exporter", ["dynamo", "legacy"])
 def test_resnet18_fpn_at_320x242(exporter, tmp_path):
-    torch.manual_seed(0)
-    fpn = resnet_fpn_backbone(backbone_name="resnet18", weights=None, trainable_layers=5)
-    randomize_batchnorm(fpn)
-    net = Levels(fpn).eval()
+    net = build("resnet18_fpn")  # random weights, non-trivial norm statistics
     x = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(1))
     path = export(net, x, tmp_path / f"fpn_{exporter}.onnx", exporter)
     cam = load_camera(WOODSCAPE)
