@@ -433,6 +433,7 @@ def prepare(model: onnx.ModelProto | ir.Model | str | Path, height: int, width: 
     nothing more folds. `layout`: the image input's ('auto': read from the graph)."""
     irm = upgrade_opset(load_model(model))
     layout = image_layout(irm, layout)
+    starts = image_starts(irm, layout)  # before fixing sizes: a wrong --layout says so
     image = fix_input(irm, height, width, layout)
     static_batch = isinstance(image.shape[0], int)
     folded = 0
@@ -453,4 +454,4 @@ def prepare(model: onnx.ModelProto | ir.Model | str | Path, height: int, width: 
             old = list(v.shape) if v.shape is not None and len(v.shape) == len(s) \
                 else [None] * len(s)
             v.shape = ir.Shape([d if d is not None else o for d, o in zip(s, old, strict=True)])
-    return Prepared(irm, image, shapes, folded, layout, image_starts(irm, layout))
+    return Prepared(irm, image, shapes, folded, layout, starts)

@@ -65,3 +65,12 @@ def test_forcing_the_wrong_layout_is_refused(exported):
         rewrite(path, cam, layout="nchw")
     forced, read = rewrite(path, cam, layout="nhwc"), rewrite(path, cam)
     assert forced.graph.SerializeToString() == read.graph.SerializeToString()
+
+
+def test_forcing_channels_last_on_a_channels_first_model_says_so():
+    from tests.conftest import FIXTURES
+
+    cam = load_camera(WOODSCAPE).resized(640, 483)
+    with pytest.raises(RectonnxError, match=r"is read as channels-last \(NHWC\), but not "
+                                            r"every node that reads it is a Transpose"):
+        rewrite(FIXTURES / "tiny_fcn.onnx", cam, layout="nhwc")
