@@ -73,20 +73,14 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _image_axes(camera: Camera, uv: np.ndarray, c: np.ndarray, step: tuple[float, float]):
-    """The image's local x direction on the tangent plane at rays c (unit, with its norm),
-    its local y direction, and `hand`: +1 where image x, image y and the ray make a
-    right-handed frame (every lens), -1 in a mirror view (a camera seen in a mirror)."""
-    hx, hy = 0.5 * abs(step[1]), 0.5 * abs(step[0])
+    """The image's local x direction on the tangent plane at rays c (unit) and whether it is
+    defined."""
+    hx = 0.5 * abs(step[1])
     right, v_r = camera.unproject(uv + np.array([hx, 0.0]))
     left, v_l = camera.unproject(uv - np.array([hx, 0.0]))
-    below, _ = camera.unproject(uv + np.array([0.0, hy]))
-    above, _ = camera.unproject(uv - np.array([0.0, hy]))
     d = right - left
     ex_img, n_img = _unit(d - np.sum(d * c, axis=-1, keepdims=True) * c)
-    with np.errstate(invalid="ignore"):
-        hand = np.sign(np.sum(np.cross(d, below - above) * c, axis=-1))
-    hand = np.where(np.isfinite(hand) & (hand != 0), hand, 1.0)[..., None]
-    return ex_img, hand * np.cross(c, ex_img), hand, v_r & v_l & (n_img > 0)
+    return ex_img, v_r & v_l & (n_img > 0)
 
 
 def _down(camera: Camera, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,33 +88,43 @@ def _down(camera: Camera, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _unit(down - np.sum(down * c, axis=-1, keepdims=True) * c)
 
 
-def _mirrored_upside_down(camera: Camera, step: tuple[float, float]) -> bool:
-    """Whether the camera is a mirror view that shows the world upside down (mirrored along
-    its y axis rather than its x axis), judged once, at the image centre: its 'up' grids
+def _handedness(camera: Camera, step: tuple[float, float]) -> tuple[float, bool]:
+    """(hand, upside_down) of the camera, judged once, at the image centre: `hand` is +1
+    where image x, image y and the ray make a right-handed frame (every lens) and -1 in a
+    mirror view (a camera seen in a mirror); `upside_down`: a mirror view that shows the
+    world upside down (mirrored along its y axis rather than its x axis), whose 'up' grids
     then run world-up, as a flip in the graph along y gives (tests/geometry/test_flips)."""
     uv = np.array([[(camera.width - 1) / 2, (camera.height - 1) / 2]])
     c, ok = camera.unproject(uv)
-    if not ok.all():
-        return False
-    _, ey_img, hand, _ = _image_axes(camera, uv, c, step)
+    hx, hy = 0.5 * abs(step[1]), 0.5 * abs(step[0])
+    (right, left, below, above), oks = zip(*(camera.unproject(uv + np.array(o)) for o in (
+        [hx, 0.0], [-hx, 0.0], [0.0, hy], [0.0, -hy])), strict=True)
+    if not (ok.all() and all(o.all() for o in oks)):
+        return 1.0, False
+    d = right - left
+    hand = float(np.sign(np.sum(np.cross(d, below - above) * c)))
+    if hand >= 0:
+        return 1.0, False
+    ex_img, _ = _image_axes(camera, uv, c, step)
     ey, _ = _down(camera, c)
-    return bool(hand[0, 0] < 0 and np.sum(ey * ey_img) < 0)
+    return -1.0, bool(np.sum(ey * np.cross(c, ex_img) * hand) < 0)
 
 
 def _basis(camera: Camera, uv: np.ndarray, c: np.ndarray, orientation: str,
            step: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tangent-plane axes (e_x, e_y) at unit rays c, and whether they are defined.
 
-    A mirror view (`_image_axes`'s hand -1) gets a mirrored grid: along x (e_x turned)
-    unless it shows the world upside down (e_y turned). A flip in the graph needs nothing
-    here: its negative trace scale already lays the regular taps mirrored, and the grid
-    follows them."""
+    A mirror view (`_handedness` -1) gets a mirrored grid: along x (e_x turned) unless it
+    shows the world upside down (e_y turned). A flip in the graph needs nothing here: its
+    negative trace scale already lays the regular taps mirrored, and the grid follows them."""
+    hand, upside_down = _handedness(camera, step)
     # image orientation: the lens's local x direction at uv, carried onto the tangent plane
-    ex_img, ey_img, hand, ok_img = _image_axes(camera, uv, c, step)
+    ex_img, ok_img = _image_axes(camera, uv, c, step)
+    ey_img = hand * np.cross(c, ex_img)
     if orientation == "image":
         return ex_img, ey_img, ok_img
     ey, n = _down(camera, c)
-    if np.any(hand < 0) and _mirrored_upside_down(camera, step):
+    if upside_down:
         ey = -ey
     pole = ~(n > _POLE_EPS)
     ey = np.where(pole[..., None], ey_img, ey)
@@ -211,8 +215,6 @@ def sample_points(camera: Camera, uv: np.ndarray, kernel_size: tuple[int, int] =
     if return_valid:
         return pts, (np.concatenate(vals) if vals else np.zeros(0, bool)).reshape(lead)
     return pts
-
-
 
 
 @dataclass(frozen=True)
