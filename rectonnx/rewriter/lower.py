@@ -213,8 +213,7 @@ def _pool(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context)
     out_hw = tuple(pool_output_size(in_hw[a], win.kernel[a], win.stride[a], win.pads[a],
                                     win.pads[a + 2], win.dilation[a], ceil) for a in range(2))
     geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
-    lo = layer_offsets(ctx.camera, geom, scale=ctx.settings.scale,
-                       orientation=ctx.settings.orientation)
+    lo = ctx.layer_offsets(geom)
     warn_capped(node, lo)
     kind = "max" if node.op_type == "MaxPool" else "avg"
     ws = pool_sampling(kind, lo.dense(), win.kernel, win.stride, win.dilation, win.pads, in_hw,
@@ -238,8 +237,7 @@ def _conv_transpose(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx
     form = transpose_form(ctx.settings.transpose_form, tw.kernel, tw.stride, tw.dilation)
     geom = transpose_geometry(form, tw.kernel, tw.stride, tw.dilation, tw.pads, in_hw, out_hw,
                               mo)
-    lo = layer_offsets(ctx.camera, geom, scale=ctx.settings.scale,
-                       orientation=ctx.settings.orientation)
+    lo = ctx.layer_offsets(geom)
     warn_capped(node, lo)
     ts = TransposeSampling(lo.dense(), tw.kernel, tw.stride, tw.dilation, tw.pads, in_hw,
                            out_hw, form)

@@ -40,6 +40,7 @@ from ..cameras import Camera
 from ..errors import RectonnxError
 from ..geometry.kernels import INTERP_TOLERANCE, POLE_MARGIN_DEG
 from ..geometry.maps import SpatialMap
+from ..geometry.windows import regular_taps
 from ..graph.nodes import window
 from ..graph.prepare import image_input_proto, image_layout, load_proto, prepare
 from ..graph.trace import trace
@@ -394,11 +395,10 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
     oy, ox = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64),
                          indexing="ij")
     if og == 1 and dk == (kh, kw):  # DeformConv form: the Conv's own window
-        ds, dd = tuple(a.get("strides", (1, 1))), tuple(a.get("dilations", (1, 1)))
-        dp = tuple(a.get("pads", (0, 0, 0, 0)))
-        ti, tj = np.meshgrid(np.arange(kh), np.arange(kw), indexing="ij")
-        base_y = oy[None] * ds[0] - dp[0] + (ti.reshape(-1) * dd[0])[:, None, None]
-        base_x = ox[None] * ds[1] - dp[1] + (tj.reshape(-1) * dd[1])[:, None, None]
+        base = regular_taps(dk, tuple(a.get("strides", (1, 1))),
+                            tuple(a.get("dilations", (1, 1))), tuple(a.get("pads", (0,) * 4)),
+                            (h, w))
+        base_y, base_x = base[..., 0], base[..., 1]
     elif dk == (1, 1) and og == kh * kw:  # mix+sample: tap t is offset group t of a 1x1
         base_y = np.broadcast_to(oy * int(a.get("strides", (1, 1))[0]), (og, h, w))
         base_x = np.broadcast_to(ox * int(a.get("strides", (1, 1))[1]), (og, h, w))
@@ -408,9 +408,8 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
                          f"for a {kh}x{kw} Conv)")
     fy = base_y + off[0::2]  # (T, H, W) input-feature positions the taps read
     fx = base_x + off[1::2]
-    ti, tj = np.meshgrid(np.arange(kh), np.arange(kw), indexing="ij")
-    ry = oy[None] * sh - win.pads[0] + (ti.reshape(-1) * dh)[:, None, None]
-    rx = ox[None] * sw - win.pads[1] + (tj.reshape(-1) * dw)[:, None, None]
+    reg = regular_taps(win.kernel, win.stride, win.dilation, win.pads, (h, w))
+    ry, rx = reg[..., 0], reg[..., 1]
     regular_eq = np.all((np.abs(fy - ry) < 1e-6) & (np.abs(fx - rx) < 1e-6), axis=0)
 
     def image(fy_, fx_):
