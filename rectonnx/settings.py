@@ -123,6 +123,7 @@ class Settings:
     layout: str = "auto"  # the image input's: nchw, nhwc, or read from the graph
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
+    offsets_input: bool = False  # the Conv offsets as model inputs (a fleet model)
     # not a knob: filled in by `checked`, so equal settings compare equal
     _checked: bool = field(default=False, repr=False, compare=False)
 
@@ -147,6 +148,9 @@ class Settings:
             raise RectonnxError(f"min_offset must be a number >= 0, got {self.min_offset!r}")
         if not isinstance(self.depthwise, bool):
             raise RectonnxError(f"depthwise must be true or false, got {self.depthwise!r}")
+        if not isinstance(self.offsets_input, bool):
+            raise RectonnxError(f"offsets_input must be true or false, got "
+                                f"{self.offsets_input!r}")
         if not (_number(self.mixed_max_ratio) and self.mixed_max_ratio >= 0):
             raise RectonnxError(f"mixed_max_ratio must be a number >= 0, got "
                                 f"{self.mixed_max_ratio!r}")

@@ -321,7 +321,8 @@ def field_bytes(geom: ConvGeometry, step: int) -> int:
 def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
                   orientation: str = "up", tolerance: float = INTERP_TOLERANCE,
                   max_step: int = 16, pole_margin_deg: float = POLE_MARGIN_DEG,
-                  max_bytes: int | None = MAX_FIELD_BYTES) -> LayerOffsets:
+                  max_bytes: int | None = MAX_FIELD_BYTES,
+                  step: int | None = None) -> LayerOffsets:
     """The offsets of a conv layer, from the layer's own footprint in the image.
 
     Evaluated on a coarse grid of output positions and interpolated bilinearly: the step
@@ -335,10 +336,19 @@ def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
     The stored field stays within `max_bytes` (None: no bound; module docstring): the step
     does not halve past the finest one that fits, and starts coarser than `max_step` where
     that does not fit. The result is then `capped` when the tolerance was not met.
+
+    `step` fixes the step instead (a rig's cameras share one field shape, a fleet model's
+    inputs have the shape of the calibration it was written for): the field is evaluated
+    there, its interpolation error measured and reported, and `capped` says whether it
+    passes `tolerance`.
     """
     ho, wo = geom.out_size
-    step = max(1, int(max_step)) if tolerance > 0 else 1
-    bounded = tolerance > 0 and max_bytes is not None
+    fixed = step is not None
+    if fixed:
+        step = max(1, int(step))
+    else:
+        step = max(1, int(max_step)) if tolerance > 0 else 1
+    bounded = tolerance > 0 and max_bytes is not None and not fixed
     if bounded:
         while field_bytes(geom, step) > max_bytes and step < max(ho, wo):
             step *= 2
@@ -361,7 +371,7 @@ def layer_offsets(camera: Camera, geom: ConvGeometry, scale: float = 1.0,
             near_pole = cos_up > np.cos(np.radians(pole_margin_deg))
         err = float(diff[ok & ~near_pole].max()) if (ok & ~near_pole).any() else 0.0
         pole_err = float(diff[ok & near_pole].max()) if (ok & near_pole).any() else 0.0
-        if err <= tolerance or (bounded and field_bytes(geom, step // 2) > max_bytes):
+        if fixed or err <= tolerance or (bounded and field_bytes(geom, step // 2) > max_bytes):
             break
         step //= 2
     coarse32 = coarse.astype(np.float32)

@@ -18,7 +18,10 @@ expanded in-graph to the batch size when the batch is dynamic:
 
 Offsets are stored compactly: the coarse field as an initializer and a constant Resize
 (linear, align_corners) to the layer's output size, which onnxruntime folds into a constant
-when the session is created (so the upsample costs nothing per inference).
+when the session is created (so the upsample costs nothing per inference). A rig's layers
+store one field per camera (N, C, h, w) where the cameras' fields differ, tiled in-graph to a
+batch of frames x cameras; a fleet model (`offsets_input`) takes the stored fields as inputs
+(then the upsample runs at every inference).
 """
 
 from __future__ import annotations
@@ -26,7 +29,6 @@ from __future__ import annotations
 import numpy as np
 import onnx_ir as ir
 
-from ..geometry.kernels import LayerOffsets
 from .nodes import Window
 
 
@@ -52,20 +54,34 @@ def const_i64(graph: ir.Graph, data: list[int], taken: set[str], base: str) -> i
     return const(graph, np.array(data, dtype=np.int64), taken, base)
 
 
-def offsets_value(graph: ir.Graph, lo: LayerOffsets, name: str, taken: set[str]) -> ir.Value:
-    """The (1, 2*kh*kw, H, W) offsets of a layer as a graph value named `name`."""
-    if lo.step == 1:
-        v = ir.Value(name=name, const_value=ir.tensor(lo.coarse[None], name=name))
-        graph.register_initializer(v)
-        return v
-    coarse = const(graph, lo.coarse[None], taken, f"{name}_coarse")
-    sizes = const_i64(graph, [1, lo.coarse.shape[0], *lo.out_size], taken, f"{name}_size")
-    node = ir.node("Resize", [coarse, None, None, sizes],
+def offsets_value(graph: ir.Graph, coarse: np.ndarray, out_size: tuple[int, int], step: int,
+                  name: str, taken: set[str], as_input: bool = False
+                  ) -> tuple[ir.Value, ir.Value]:
+    """The (n, 2*kh*kw, H, W) offsets of a layer as a graph value named `name`, from its
+    stored (n, 2*kh*kw, hc, wc) field: a constant, or with `as_input` a model input (a fleet
+    model, fed per unit); upsampled in-graph when coarser than the output. n is 1, or one
+    field per camera of a rig; `step` is the stored field's (1: dense, no upsample).
+    Returns (the offsets, the stored tensor's value)."""
+    coarse = np.ascontiguousarray(coarse, dtype=np.float32)
+    dense = step == 1
+    stored_name = name if dense else unique_name(f"{name}_coarse", taken)
+    if as_input:
+        stored = ir.Value(name=stored_name, shape=ir.Shape(coarse.shape),
+                          type=ir.TensorType(ir.DataType.FLOAT))
+        graph.inputs.append(stored)
+    else:
+        stored = ir.Value(name=stored_name, const_value=ir.tensor(coarse, name=stored_name))
+        graph.register_initializer(stored)
+    if dense:
+        return stored, stored
+    sizes = const_i64(graph, [coarse.shape[0], coarse.shape[1], *out_size], taken,
+                      f"{name}_size")
+    node = ir.node("Resize", [stored, None, None, sizes],
                    {"mode": "linear", "coordinate_transformation_mode": "align_corners"},
                    name=unique_name(f"rectconv/{name}", taken))
     node.outputs[0].name = name
     graph.insert_before(next(iter(graph)), node)
-    return node.outputs[0]
+    return node.outputs[0], stored
 
 
 def batch_of(graph: ir.Graph, image: ir.Value, taken: set[str]) -> ir.Value:
@@ -90,6 +106,35 @@ def expand_to_batch(graph: ir.Graph, conv: ir.Node, off: ir.Value, chw: tuple[in
     exp.outputs[0].name = unique_name(f"{off.name}_batched", taken)
     graph.insert_before(conv, [cat, exp])
     return exp.outputs[0]
+
+
+def tile_to_batch(graph: ir.Graph, conv: ir.Node, off: ir.Value, repeats: ir.Value,
+                  taken: set[str]) -> ir.Value:
+    """A rig's offsets (N, C, H, W), one per camera, tiled to a batch of frames x cameras
+    (element f * N + i is camera i of frame f), placed just before `conv`."""
+    tile = ir.node("Tile", [off, repeats], name=unique_name(f"{conv.name}/offsets_rig", taken))
+    tile.outputs[0].name = unique_name(f"{off.name}_rig", taken)
+    graph.insert_before(conv, tile)
+    return tile.outputs[0]
+
+
+def rig_repeats(graph: ir.Graph, batch: ir.Value, cameras: int, taken: set[str]) -> ir.Value:
+    """[B / N, 1, 1, 1]: how often a rig's per-camera offsets repeat in a batch of B, computed
+    once at the top of the graph (B must be a multiple of N: the DeformConv then refuses
+    offsets whose batch differs from its input's)."""
+    n = const_i64(graph, [cameras], taken, "rectconv_rig_cameras")
+    ones = const_i64(graph, [1, 1, 1], taken, "rectconv_rig_ones")
+    div = ir.node("Div", [batch, n], name=unique_name("rectconv/rig_frames", taken))
+    div.outputs[0].name = unique_name("rectconv_rig_frames", taken)
+    cat = ir.node("Concat", [div.outputs[0], ones], {"axis": 0},
+                  name=unique_name("rectconv/rig_repeats", taken))
+    cat.outputs[0].name = unique_name("rectconv_rig_repeats", taken)
+    after = batch.producer()
+    if after is not None:
+        graph.insert_after(after, [div, cat])
+    else:
+        graph.insert_before(next(iter(graph)), [div, cat])
+    return cat.outputs[0]
 
 
 def mixable(win: Window, wshape, group: int, in_hw, out_hw, max_ratio: float,

@@ -1,9 +1,14 @@
 """Lowering a `Plan` into the graph: the layer's offsets or sampling plan from the geometry,
 then its ONNX form from graph/emit.py (Conv) or graph/emit_ops.py (the other kinds).
 
-`Context` holds what every lowering shares: the graph and its trace, the camera, the
-settings, the names taken, the offset tensors already stored (equal geometries share one),
-and the batch size the offsets are expanded to.
+`Context` holds what every lowering shares: the graph and its trace, the cameras (one, or a
+rig's), the settings, the names taken, the offset tensors already stored (equal geometries
+share one), the batch size the offsets are expanded to, and a fleet model's offset inputs.
+
+A rig (several cameras, batch element f * N + i seen by camera i) stores one field per
+camera where their fields differ (one where they are equal), at a step shared by all; the
+other operators' forms run once per camera on the batch's elements of that camera, where
+the cameras' sampling differs.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ from ..graph.emit import (
     offsets_value,
     replace_conv,
     replace_conv_mixed,
+    rig_repeats,
+    tile_to_batch,
     unique_name,
 )
 from ..graph.emit_ops import Builder, emit_transpose, emit_window
@@ -59,33 +66,71 @@ from .report import LayerReport, OpReport
 
 
 @dataclass
+class FleetInput:
+    """One offsets input of a fleet model: what `rewriter.fleet` needs to compute it for
+    another unit's calibration (no graph, no trace)."""
+
+    name: str
+    geom: ConvGeometry
+    step: int
+    cameras: int
+
+    def as_dict(self) -> dict:
+        g = self.geom
+        return {"input": self.name, "kernel": list(g.kernel), "stride": list(g.stride),
+                "dilation": list(g.dilation), "pads": list(g.pads),
+                "out_size": list(g.out_size), "map_y": [g.map_y.scale, g.map_y.shift],
+                "map_x": [g.map_x.scale, g.map_x.shift], "step": self.step,
+                "cameras": self.cameras}
+
+
+@dataclass
 class Context:
     graph: ir.Graph  # the main graph (initializers live here)
     shapes: Shapes
     maps: dict
-    camera: Camera  # as the network sees it
+    cameras: list[Camera]  # as the network sees them: one, or a rig's in batch order
     settings: Settings
     taken: set[str]
     opset: int
     image: ir.Value
-    offsets: dict[ConvGeometry, LayerOffsets] = field(default_factory=dict)
-    values: dict[ConvGeometry, ir.Value] = field(default_factory=dict)
+    offsets: dict[tuple[ConvGeometry, int], LayerOffsets] = field(default_factory=dict)
+    values: dict[ConvGeometry, tuple[ir.Value, int]] = field(default_factory=dict)  # n fields
     batch_value: ir.Value | None = None
+    repeats: ir.Value | None = None  # a rig's [B / N, 1, 1, 1]
+    fleet: list[FleetInput] = field(default_factory=list)
 
-    def layer_offsets(self, geom: ConvGeometry) -> LayerOffsets:
-        if geom not in self.offsets:
-            self.offsets[geom] = layer_offsets(self.camera, geom, scale=self.settings.scale,
-                                               orientation=self.settings.orientation)
-        return self.offsets[geom]
+    @property
+    def camera(self) -> Camera:
+        return self.cameras[0]
+
+    def layer_offsets(self, geom: ConvGeometry, i: int = 0, step: int | None = None
+                      ) -> LayerOffsets:
+        """Camera i's offsets of `geom` (at `step` when given), computed once."""
+        key = (geom, i) if step is None else (geom, i, step)
+        if key not in self.offsets:
+            self.offsets[key] = layer_offsets(self.cameras[i], geom, scale=self.settings.scale,
+                                              orientation=self.settings.orientation,
+                                              step=step)
+        return self.offsets[key]
+
+    def rig_offsets(self, geom: ConvGeometry) -> list[LayerOffsets]:
+        """Every camera's offsets of `geom` at one step: the finest any camera needs."""
+        los = [self.layer_offsets(geom, i) for i in range(len(self.cameras))]
+        step = min(lo.step for lo in los)
+        return [lo if lo.step == step else self.layer_offsets(geom, i, step)
+                for i, lo in enumerate(los)]
 
 
-def warn_capped(node: ir.Node, lo: LayerOffsets) -> None:
+def warn_capped(node: ir.Node, lo: LayerOffsets, camera: int | None = None) -> None:
     """The warning of a layer whose offsets the size budget kept coarser than the
     interpolation tolerance needs (geometry/kernels.py, `MAX_FIELD_BYTES`)."""
     if lo.capped:
+        whose = "" if camera is None else f" (camera {camera})"
         warnings.warn(
-            f"{node.op_type} '{node.name}': offsets stored every {lo.step} output pixels, the "
-            f"finest step within the {MAX_FIELD_BYTES >> 20} MiB bound on a layer's offsets; "
+            f"{node.op_type} '{node.name}'{whose}: offsets stored every {lo.step} output "
+            f"pixels, the finest step within the {MAX_FIELD_BYTES >> 20} MiB bound on a "
+            "layer's offsets; "
             f"interpolation error {lo.interp_error:.3g} input-feature pixels, above the "
             f"{INTERP_TOLERANCE:g} px tolerance", stacklevel=3)
 
@@ -127,35 +172,65 @@ def op_entry(node: ir.Node, ctx: Context) -> OpReport:
                     (m.y.scale, m.x.scale) if isinstance(m, SpatialMap) else (0, 0), False)
 
 
+def _stored(los: list[LayerOffsets], fleet: bool) -> np.ndarray:
+    """The stored field (n, C, hc, wc): one per camera, or one for all where the cameras'
+    fields are equal (never for a fleet model, whose units' cameras differ)."""
+    coarse = np.stack([lo.coarse for lo in los])
+    if not fleet and all(np.array_equal(coarse[0], c) for c in coarse[1:]):
+        return coarse[:1]
+    return coarse
+
+
+def _batched(node: ir.Node, off: ir.Value, n: int, chw: tuple[int, ...], ctx: Context
+             ) -> ir.Value:
+    """The offsets (n, C, H, W) as the batch of the image needs them."""
+    home, batch = node.graph, ctx.image.shape[0]
+    if n > 1:  # a rig: one field per camera
+        if isinstance(batch, int):
+            return off  # the batch is the rig's (run.py)
+        if ctx.batch_value is None:
+            ctx.batch_value = batch_of(ctx.graph, ctx.image, ctx.taken)
+        if ctx.repeats is None:
+            ctx.repeats = rig_repeats(ctx.graph, ctx.batch_value, len(ctx.cameras), ctx.taken)
+        return tile_to_batch(home, node, off, ctx.repeats, ctx.taken)
+    if not isinstance(batch, int):
+        if ctx.batch_value is None:
+            ctx.batch_value = batch_of(ctx.graph, ctx.image, ctx.taken)
+        return expand_to_batch(home, node, off, chw, ctx.batch_value, ctx.taken)
+    if batch != 1:
+        return expand_to_batch(home, node, off, chw, const_i64(
+            ctx.graph, [batch], ctx.taken, "rectconv_batch"), ctx.taken)
+    return off
+
+
 def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -> None:
     """Rectify one Conv (DeformConv or mix+sample), or leave it for --min-offset."""
     s, shapes = ctx.settings, ctx.shapes
     win = window(node, shapes)
     out_hw = spatial_shape(shapes, node.outputs[0])
     geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
-    lo = ctx.layer_offsets(geom)
-    entry.max_offset = lo.max_abs
-    if lo.max_abs < s.min_offset:
-        entry.reason = f"offsets below min_offset ({lo.max_abs:.3g} < {s.min_offset:g} px)"
+    los = ctx.rig_offsets(geom)
+    lo = los[0]
+    entry.max_offset = max(x.max_abs for x in los)
+    if entry.max_offset < s.min_offset:
+        entry.reason = f"offsets below min_offset ({entry.max_offset:.3g} < {s.min_offset:g} px)"
         return
-    warn_capped(node, lo)
+    for i, x in enumerate(los):
+        warn_capped(node, x, i if len(los) > 1 else None)
     if geom not in ctx.values:
         (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
         oname = unique_name(
             f"rectconv_offsets_k{kh}x{kw}_s{sh}x{sw}_d{dh}x{dw}_{out_hw[0]}x"
             f"{out_hw[1]}", ctx.taken)
-        ctx.values[geom] = offsets_value(ctx.graph, lo, oname, ctx.taken)
-    off = ctx.values[geom]
-    chw = (lo.coarse.shape[0], *lo.out_size)
+        coarse = _stored(los, s.offsets_input)
+        value, stored = offsets_value(ctx.graph, coarse, lo.out_size, lo.step, oname,
+                                      ctx.taken, s.offsets_input)
+        ctx.values[geom] = value, coarse.shape[0]
+        if s.offsets_input:
+            ctx.fleet.append(FleetInput(stored.name, geom, lo.step, coarse.shape[0]))
+    off, n = ctx.values[geom]
+    off = _batched(node, off, n, (lo.coarse.shape[0], *lo.out_size), ctx)
     home = node.graph
-    batch = ctx.image.shape[0]
-    if not isinstance(batch, int):
-        if ctx.batch_value is None:
-            ctx.batch_value = batch_of(ctx.graph, ctx.image, ctx.taken)
-        off = expand_to_batch(home, node, off, chw, ctx.batch_value, ctx.taken)
-    elif batch != 1:
-        off = expand_to_batch(home, node, off, chw, const_i64(
-            ctx.graph, [batch], ctx.taken, "rectconv_batch"), ctx.taken)
     wshape = weight_shape(shapes, node.inputs[1])
     group = node.attributes.get_int("group", 1)
     if mixable(win, wshape, group, spatial_shape(shapes, node.inputs[0]), out_hw,
@@ -166,10 +241,11 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
         replace_conv(home, node, off, win)
         entry.formulation = "DeformConv"
     entry.converted = True
-    entry.fallback = lo.fallback
-    entry.offsets = ctx.values[geom].name
+    entry.fallback = max(x.fallback for x in los)
+    entry.offsets = ctx.values[geom][0].name
     entry.offsets_step = lo.step
-    entry.interp_error = lo.interp_error
+    entry.interp_error = max(x.interp_error for x in los)
+    entry.cameras = n
 
 
 def lower_op(node: ir.Node, kind: str, m: SpatialMap, rec: OpReport, ctx: Context) -> None:
@@ -179,12 +255,20 @@ def lower_op(node: ir.Node, kind: str, m: SpatialMap, rec: OpReport, ctx: Contex
     b = Builder(ctx.graph, ctx.taken, f"rect_{node.name}")
     lower = {"pool": _pool, "convtranspose": _conv_transpose, "resize": _resize}[kind]
     try:
-        out, note = lower(b, node, m, rec, ctx)
+        if len(ctx.cameras) == 1:
+            out, note, _ = lower(b, node, node.inputs[0], m, rec, ctx, 0)
+        else:
+            out, note = _per_camera(b, lower, node, m, rec, ctx)
     except RectonnxError as e:
         out, note = None, str(e)
     if out is None:
         rec.reason = note
         return
+    if ctx.settings.offsets_input:
+        raise RectonnxError(
+            f"--offsets-input feeds the Conv offsets only, and {node.op_type} '{node.name}' "
+            "would be rectified too, whose form keeps camera-dependent index tables in the "
+            "graph: pass --ops conv (the other operators then stay as they are)")
     old = node.outputs[0]
     inputs = [v for v in node.inputs if v is not None]
     ir.convenience.replace_nodes_and_values(home, node, [node], b.nodes, [old], [out])
@@ -197,14 +281,57 @@ def lower_op(node: ir.Node, kind: str, m: SpatialMap, rec: OpReport, ctx: Contex
     rec.formulation = note
 
 
+def _per_camera(b: Builder, lower, node: ir.Node, m: SpatialMap, rec: OpReport,
+                ctx: Context) -> tuple[ir.Value | None, str]:
+    """A rig's form of one node: the single form where every camera samples alike, else
+    each camera's form on its elements of the batch (frames x cameras), put back in order."""
+    n = len(ctx.cameras)
+    sigs, worst = [], 0.0
+    for i in range(n):  # each camera's plan, emitted into a scratch graph to compare
+        scratch = Builder(ir.Graph([], [], nodes=[]), set(ctx.taken), "scratch")
+        out, note, sig = lower(scratch, node, node.inputs[0], m, rec, ctx, i)
+        for made in scratch.nodes:  # let go of the graph's values the scratch nodes read
+            for k in range(len(made.inputs)):
+                made.replace_input_with(k, None)
+        if out is None:
+            return None, note
+        sigs.append(sig)
+        worst = max(worst, rec.max_offset)
+    if all(np.array_equal(sigs[0], g) for g in sigs[1:]):
+        out, note, _ = lower(b, node, node.inputs[0], m, rec, ctx, 0)
+        return out, note
+    x, y = node.inputs[0], node.outputs[0]
+    xs, ys = ctx.shapes.get(x.name), ctx.shapes.get(y.name)
+    if not (xs and ys and len(xs) == 4 and len(ys) == 4
+            and all(isinstance(d, int) for d in (*xs[1:], *ys[1:]))):
+        raise RectonnxError("a rig needs the static channel count and size of its input "
+                            "and output")
+    r = b.op("Reshape", [x, b.i64([-1, n, *xs[1:]], "rig_shape")], what="rig_frames")
+    outs = []
+    for i in range(n):
+        xi = b.op("Slice", [r, b.i64([i], f"camera{i}_start"), b.i64([i + 1], f"camera{i}_end"),
+                            b.i64([1], f"camera{i}_axes")], what=f"camera{i}_slice")
+        xi = b.op("Squeeze", [xi, b.i64([1], f"camera{i}_axes")], what=f"camera{i}_in")
+        bi = Builder(ctx.graph, ctx.taken, f"rect_{node.name}/camera{i}")
+        yi, note, _ = lower(bi, node, xi, m, rec, ctx, i)
+        b.nodes += bi.nodes
+        outs.append(b.op("Unsqueeze", [yi, b.i64([1], f"camera{i}_axis")],
+                         what=f"camera{i}_out"))
+    cat = b.op("Concat", outs, {"axis": 1}, what="rig_cameras")
+    rec.max_offset = worst
+    return b.op("Reshape", [cat, b.i64([-1, *ys[1:]], "rig_batch")], what="out"), \
+        f"{note}, per camera"
+
+
 def _channels(shapes: Shapes, node: ir.Node) -> int | None:
     s = shapes.get(node.inputs[0].name)
     return int(s[1]) if s is not None and len(s) == 4 and isinstance(s[1], int) else None
 
 
-def _pool(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context):
+def _pool(b: Builder, node: ir.Node, x: ir.Value, m: SpatialMap, rec: OpReport, ctx: Context,
+          i: int):
     if len(node.outputs) > 1 and node.outputs[1] is not None and node.outputs[1].uses():
-        return None, "Indices output used"
+        return None, "Indices output used", None
     shapes = ctx.shapes
     win = window(node, shapes)
     rec.kernel, rec.stride = win.kernel, win.stride
@@ -213,19 +340,20 @@ def _pool(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context)
     out_hw = tuple(pool_output_size(in_hw[a], win.kernel[a], win.stride[a], win.pads[a],
                                     win.pads[a + 2], win.dilation[a], ceil) for a in range(2))
     geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
-    lo = ctx.layer_offsets(geom)
+    lo = ctx.layer_offsets(geom, i)
     warn_capped(node, lo)
     kind = "max" if node.op_type == "MaxPool" else "avg"
     ws = pool_sampling(kind, lo.dense(), win.kernel, win.stride, win.dilation, win.pads, in_hw,
                        out_hw, bool(attr_int(node, "count_include_pad", 0)),
                        ctx.settings.pool_sampling)
     form = ctx.settings.ops_formulation
-    y, fan = emit_window(b, node.inputs[0], ws, form, ctx.opset, _channels(shapes, node))
+    y, fan = emit_window(b, x, ws, form, ctx.opset, _channels(shapes, node))
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback + ws.fallback, fan
-    return y, f"Rect{node.op_type} ({form})"
+    return y, f"Rect{node.op_type} ({form})", lo.coarse
 
 
-def _conv_transpose(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context):
+def _conv_transpose(b: Builder, node: ir.Node, x: ir.Value, m: SpatialMap, rec: OpReport,
+                    ctx: Context, i: int):
     shapes = ctx.shapes
     weight = ir.convenience.get_const_tensor(node.inputs[1]).numpy()
     tw = transpose_window(node, shapes)
@@ -233,20 +361,20 @@ def _conv_transpose(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx
     mo = ctx.maps.get(node.outputs[0].name)
     in_hw, out_hw = spatial_shape(shapes, node.inputs[0]), spatial_shape(shapes, node.outputs[0])
     if not isinstance(mo, SpatialMap):
-        return None, "output place unknown"
+        return None, "output place unknown", None
     form = transpose_form(ctx.settings.transpose_form, tw.kernel, tw.stride, tw.dilation)
     geom = transpose_geometry(form, tw.kernel, tw.stride, tw.dilation, tw.pads, in_hw, out_hw,
                               mo)
-    lo = ctx.layer_offsets(geom)
+    lo = ctx.layer_offsets(geom, i)
     warn_capped(node, lo)
     ts = TransposeSampling(lo.dense(), tw.kernel, tw.stride, tw.dilation, tw.pads, in_hw,
                            out_hw, form)
     bias = node.inputs[2] if len(node.inputs) > 2 else None
     layout = "gather_nchw" if ctx.settings.ops_formulation == "gather_nchw" else "gather"
-    y, fan = emit_transpose(b, node.inputs[0], weight.astype(np.float32), bias,
+    y, fan = emit_transpose(b, x, weight.astype(np.float32), bias,
                             attr_int(node, "group", 1), ts, layout)
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback, fan
-    return y, f"RectConvTranspose ({ts.form}: Conv 1x1 + {layout})"
+    return y, f"RectConvTranspose ({ts.form}: Conv 1x1 + {layout})", lo.coarse
 
 
 def resize_plan(node: ir.Node, shapes: Shapes):
@@ -262,23 +390,24 @@ def resize_plan(node: ir.Node, shapes: Shapes):
     return nearest_upsample(ra.ctm, ra.nearest_mode, hw_in, hw_out, scales)
 
 
-def _resize(b: Builder, node: ir.Node, m: SpatialMap, rec: OpReport, ctx: Context):
+def _resize(b: Builder, node: ir.Node, x: ir.Value, m: SpatialMap, rec: OpReport,
+            ctx: Context, i: int):
     shapes = ctx.shapes
     plan = resize_plan(node, shapes)
     if isinstance(plan, str):
-        return None, plan
+        return None, plan, None
     factors, sources, axis_maps = plan
     rec.kernel, rec.stride = factors, (1, 1)
     mo = ctx.maps.get(node.outputs[0].name)
     if not isinstance(mo, SpatialMap):
-        return None, "output place unknown"
+        return None, "output place unknown", None
     anchor = ctx.settings.upsample_anchor
-    lo = upsample_offsets(ctx.camera, mo, factors, sources, axis_maps, ctx.settings.scale,
+    lo = upsample_offsets(ctx.cameras[i], mo, factors, sources, axis_maps, ctx.settings.scale,
                           ctx.settings.orientation, anchor)
     warn_capped(node, lo)
     ws = upsample_sampling(lo.dense(), factors, sources, axis_maps,
                            spatial_shape(shapes, node.inputs[0]), anchor)
     form = ctx.settings.ops_formulation
-    y, fan = emit_window(b, node.inputs[0], ws, form, ctx.opset, _channels(shapes, node))
+    y, fan = emit_window(b, x, ws, form, ctx.opset, _channels(shapes, node))
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback, fan
-    return y, f"RectResize ({form})"
+    return y, f"RectResize ({form})", lo.coarse

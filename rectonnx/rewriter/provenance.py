@@ -25,13 +25,25 @@ def calibration_hash(camera: Camera) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def record(model: ir.Model, settings: Settings, camera: Camera, converted_layers: int,
+RIG_KEY = "rectonnx.rig_cameras"
+
+
+def rig_hash(cameras: list[Camera]) -> str:
+    """The cameras' hashes in batch order, comma-separated (one camera: its hash)."""
+    return ",".join(calibration_hash(c) for c in cameras)
+
+
+def record(model: ir.Model, settings: Settings, cameras: list[Camera], converted_layers: int,
            converted_ops: int) -> str:
     """Write the provenance entries into `model`'s metadata; returns the settings JSON.
-    `camera` is the camera as the network sees it (cropped and resized)."""
+    `cameras` are the cameras as the network sees them (cropped and resized): one, or a
+    rig's in batch order (each hash recorded, and their count)."""
+    camera = cameras[0]
     text = settings.to_metadata((camera.height, camera.width), camera.model)
     model.metadata_props["rectonnx.version"] = __version__
-    model.metadata_props[CALIBRATION_KEY] = calibration_hash(camera)
+    model.metadata_props[CALIBRATION_KEY] = rig_hash(cameras)
+    if len(cameras) > 1:
+        model.metadata_props[RIG_KEY] = str(len(cameras))
     model.metadata_props[SETTINGS_KEY] = text
     model.metadata_props["rectonnx.converted_layers"] = str(converted_layers)
     model.metadata_props["rectonnx.converted_ops"] = str(converted_ops)
@@ -58,3 +70,11 @@ def read(model: onnx.ModelProto, where: str = "model") -> tuple[Settings, tuple[
                             "rectonnx rewrite")
     settings, size = Settings.from_metadata(meta[SETTINGS_KEY], f"{where}: {SETTINGS_KEY}")
     return settings, size, meta.get(CALIBRATION_KEY, "")
+
+
+def rig_size(model: onnx.ModelProto) -> int:
+    """How many cameras the model was rewritten for (1 unless a rig)."""
+    text = metadata(model).get(RIG_KEY, "1")
+    if not text.isdigit() or int(text) < 1:
+        raise RectonnxError(f"model metadata {RIG_KEY}: expected a camera count, got {text!r}")
+    return int(text)

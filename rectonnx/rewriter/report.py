@@ -23,6 +23,7 @@ class LayerReport:
     offsets: str = ""
     offsets_step: int = 0  # output pixels between stored offset nodes (1 = dense)
     interp_error: float = 0.0  # measured interpolation error, input-feature pixels
+    cameras: int = 0  # offset fields stored: 1, or one per camera of a rig (0: not converted)
 
 
 @dataclass

@@ -12,11 +12,19 @@ settings checked -> camera as the network sees it (up, crop, resize)
 
 The batch axis stays as the model had it: with a dynamic batch the offsets are expanded
 in-graph to the input's batch size.
+
+A rig (a list of cameras) makes a batch of one image per camera, in the list's order; a
+dynamic batch takes frames x cameras (element f * N + i is camera i), a fixed batch 1 becomes
+N. With `offsets_input` (a fleet model) the stored offset fields are model inputs, named
+with a key of the model, settings and geometry (rewriter/fleet.py computes them per unit).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +34,24 @@ import onnx_ir as ir
 from ..cameras import Camera
 from ..errors import RectonnxError
 from ..geometry.maps import WARN_MISALIGNMENT, Alignment
-from ..graph.prepare import graphs, prepare
+from ..graph.prepare import Prepared, graphs, infer_shapes, prepare
 from ..graph.sizes import clash_message, first_clash
 from ..graph.trace import trace
 from ..settings import Settings
 from . import provenance
 from .decide import Plan, decide, kind_of
-from .lower import Context, conv_entry, explicit_dilated_same, lower_conv, lower_op, op_entry
+from .lower import (
+    Context,
+    FleetInput,
+    conv_entry,
+    explicit_dilated_same,
+    lower_conv,
+    lower_op,
+    op_entry,
+)
 from .report import MergeReport, Report
+
+FLEET_KEY = "rectonnx.fleet"
 
 
 def report_merges(alignments: list[Alignment], report: Report) -> None:
@@ -53,11 +71,80 @@ def report_merges(alignments: list[Alignment], report: Report) -> None:
                           f"{a.place} ({a.why})", stacklevel=3)
 
 
-def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
+def network_cameras(camera: Camera | Sequence[Camera], settings: Settings,
+                    input_size: tuple[int, int] | None) -> list[Camera]:
+    """The camera, or a rig's cameras, as the network sees them; a rig's must reach the
+    network at one size."""
+    cams = [camera] if isinstance(camera, Camera) else list(camera) \
+        if isinstance(camera, Sequence) else None
+    if not cams or not all(isinstance(c, Camera) for c in cams):
+        raise RectonnxError(f"expected a Camera or a non-empty list of Cameras, got "
+                            f"{type(camera).__name__}")
+    cams = [settings.network_camera(c, input_size) for c in cams]
+    sizes = [(c.width, c.height) for c in cams]
+    odd = next((i for i, s in enumerate(sizes) if s != sizes[0]), None)
+    if odd is not None:
+        raise RectonnxError(
+            f"the rig's cameras cannot share one model: camera 0 reaches the network at "
+            f"{sizes[0][0]}x{sizes[0][1]}, camera {odd} at {sizes[odd][0]}x{sizes[odd][1]} "
+            "(WxH); pass --input-size (every camera is resized to it)")
+    return cams
+
+
+def _rig_batch(prep: Prepared, n: int) -> None:
+    """Give the image input a rig's batch: a fixed batch 1 becomes `n`; a dynamic one stays
+    (frames x cameras); any other fixed batch is refused."""
+    image = prep.image
+    b = image.shape[0]
+    if not isinstance(b, int):
+        return
+    if b not in (1, n):
+        raise RectonnxError(f"model input '{image.name}' has a fixed batch {b}; a rig of {n} "
+                            f"cameras needs a batch of 1 (made {n}), {n}, or a dynamic one")
+    if b == n:
+        return
+    shapes = infer_shapes(prep.model, batch=n)
+    for v in prep.model.graph.outputs:
+        s = shapes.get(v.name)
+        if s and isinstance(s[0], int) and s[0] != n:
+            raise RectonnxError(
+                f"the model fixes its batch inside the graph: output '{v.name}' keeps a batch "
+                f"of {s[0]} when the input has {n} images; export it with a dynamic batch for "
+                f"a rig of {n} cameras")
+    image.shape = ir.Shape([n, *list(image.shape)[1:]])
+    for v in prep.model.graph.outputs:
+        if v.shape is not None and len(v.shape) and isinstance(v.shape[0], int):
+            v.shape = ir.Shape([n, *list(v.shape)[1:]])
+
+
+def _model_digest(model: onnx.ModelProto | str | Path) -> str:
+    data = Path(model).read_bytes() if isinstance(model, str | Path) \
+        else model.SerializeToString()
+    return hashlib.sha256(data).hexdigest()
+
+
+def _name_fleet_inputs(irm: ir.Model, fleet: list[FleetInput], digest: str,
+                       settings_json: str) -> str:
+    """Append the fleet key (model, settings, geometries) to every offsets input's name, so
+    that arrays made for another model, size or settings are refused by name (in any
+    onnxruntime); record the geometries for rewriter/fleet.py. Returns the key."""
+    doc = {"model_sha256": digest, "settings": settings_json,
+           "inputs": [f.as_dict() for f in fleet]}
+    key = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:12]
+    by_name = {v.name: v for v in irm.graph.inputs}
+    for f in fleet:
+        by_name[f.name].name = f.name = f"{f.name}.{key}"
+    irm.metadata_props[FLEET_KEY] = json.dumps(
+        {"key": key, "inputs": [f.as_dict() for f in fleet]}, sort_keys=True)
+    return key
+
+
+def rewrite(model: onnx.ModelProto | str | Path, camera: Camera | Sequence[Camera], *,
             input_size: tuple[int, int] | None = None, report: Report | None = None,
             settings: Settings | None = None, **knobs: Any) -> onnx.ModelProto:
     """The model with every selected Conv (kernel > 1) rectified for `camera`.
 
+    `camera` may be a list: a rig, one batch element per camera (module docstring).
     `input_size` (height, width) resizes the camera to the network's input size; by default
     the network runs at the calibration's (cropped) size. The knobs are those of
     `settings.Settings`, given as a `settings` object and/or keywords: `include` / `exclude`
@@ -74,7 +161,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     Transpose, ...), is left as it is with a warning (decide.py has the whole ladder).
     """
     settings = Settings.build(settings, **knobs)
-    camera = settings.network_camera(camera, input_size)
+    cameras = network_cameras(camera, settings, input_size)
+    camera = cameras[0]
     report = report if report is not None else Report()
     prep = prepare(model, camera.height, camera.width, layout=settings.layout)
     irm, shapes = prep.model, prep.shapes
@@ -83,6 +171,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
             f"{model if isinstance(model, str | Path) else 'model'}: was already rewritten by "
             f"rectonnx (its metadata says so: {irm.metadata_props.get('rectonnx.converted_layers')}"
             " Conv layers rectified); rewrite the original model instead")
+    if len(cameras) > 1:
+        _rig_batch(prep, len(cameras))
     graph = irm.graph
     alignments: list[Alignment] = []
     maps = trace(graph, shapes, prep.starts, alignments)
@@ -93,7 +183,7 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     taken = {v.name for g in graphs(graph) for n in g for v in n.outputs if v is not None}
     taken |= {v.name for v in graph.inputs}
     taken |= {name for g in graphs(graph) for name in g.initializers}
-    ctx = Context(graph, shapes, maps, camera, settings, taken,
+    ctx = Context(graph, shapes, maps, cameras, settings, taken,
                   irm.opset_imports.get("", 19), prep.image)
     graph_inputs = {v.name for v in graph.inputs}
 
@@ -121,6 +211,14 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
 
     report.settings = {**settings.as_dict(), "input_size": [camera.width, camera.height],
                        "camera_model": camera.model}
-    provenance.record(irm, settings, camera, len(report.converted),
-                      sum(r.converted for r in report.ops))
+    if len(cameras) > 1:
+        report.settings["cameras"] = [c.model for c in cameras]
+    text = provenance.record(irm, settings, cameras, len(report.converted),
+                             sum(r.converted for r in report.ops))
+    if settings.offsets_input:
+        if not ctx.fleet:
+            raise RectonnxError("--offsets-input: no Conv was rectified, so the model has no "
+                                "offsets to take as inputs")
+        report.settings["fleet_key"] = _name_fleet_inputs(irm, ctx.fleet, _model_digest(model),
+                                                          text)
     return ir.to_proto(irm)

@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 from ...paths import check_input_file
 from ..base import Camera
 from . import basalt, camodocal, colmap, kalibr, native, ocamcalib, opencv, orbslam, woodscape
@@ -95,24 +95,49 @@ def parse(text: str, where: str) -> tuple[str, Any, str | None]:
     return "text", text, None
 
 
-def load_camera(path: str | Path, camera: int = 0) -> Camera:
-    """The camera described by a calibration file of any supported format.
-
-    `camera` picks one camera of a multi-camera file (Basalt, Kalibr, ORB-SLAM3 stereo,
-    COLMAP); files with one camera accept only 0.
-    """
+def _reader(path: str | Path):
+    """(the file's parsed document, its reader, where) for a calibration file."""
     where = str(path)
-    if isinstance(camera, bool) or not isinstance(camera, int) or camera < 0:
-        raise RectonnxError(f"{where}: camera index must be a non-negative integer, "
-                            f"got {camera!r}")
     kind, doc, yaml_error = parse(read_text(path), where)
     readers = {"json": JSON_READERS, "yaml": YAML_READERS, "text": TEXT_READERS}[kind]
     for reader in readers:
         if reader.looks_like(doc):
-            return reader.read(doc, where, camera)
+            return doc, reader, where
     if yaml_error is not None:
         raise RectonnxError(f"{where}: {yaml_error}")
     names = ", ".join(m.__name__.rsplit(".", 1)[-1]
                       for m in JSON_READERS + YAML_READERS + TEXT_READERS)
     raise RectonnxError(f"{where}: unrecognised calibration format ({kind}); supported: "
                         f"{names}")
+
+
+def load_camera(path: str | Path, camera: int = 0) -> Camera:
+    """The camera described by a calibration file of any supported format.
+
+    `camera` picks one camera of a multi-camera file (Basalt, Kalibr, ORB-SLAM3 stereo,
+    COLMAP); files with one camera accept only 0.
+    """
+    if isinstance(camera, bool) or not isinstance(camera, int) or camera < 0:
+        raise RectonnxError(f"{path}: camera index must be a non-negative integer, "
+                            f"got {camera!r}")
+    doc, reader, where = _reader(path)
+    return reader.read(doc, where, camera)
+
+
+MAX_CAMERAS = 64  # a rig file with more is refused (a model's batch is one per camera)
+
+
+def load_cameras(path: str | Path) -> list[Camera]:
+    """Every camera of a calibration file, in the file's order (`--camera all`): read one
+    index after another until the format says the index is past its cameras."""
+    doc, reader, where = _reader(path)
+    cams: list[Camera] = []
+    while True:
+        try:
+            cams.append(reader.read(doc, where, len(cams)))
+        except CameraIndexError:
+            if not cams:
+                raise
+            return cams
+        if len(cams) > MAX_CAMERAS:
+            raise RectonnxError(f"{where}: holds more than {MAX_CAMERAS} cameras")

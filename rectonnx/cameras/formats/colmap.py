@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 from ..base import Camera
 from ..fov import FovLens
 from ..kannala_brandt import KannalaBrandtLens
@@ -63,7 +63,7 @@ def looks_like(doc: Any) -> bool:
 def read(doc: Any, where: str, camera: int = 0) -> Camera:
     lines = _camera_lines(doc)
     if not 0 <= camera < len(lines):
-        raise RectonnxError(f"{where}: camera index {camera} is out of range (the file has "
+        raise CameraIndexError(f"{where}: camera index {camera} is out of range (the file has "
                             f"{len(lines)} camera line(s): 0..{len(lines) - 1})")
     lineno, tokens = lines[camera]
     cam_id, model = tokens[0], tokens[1]

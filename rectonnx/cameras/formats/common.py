@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError
 from ..base import Camera
 from .fields import build
 
@@ -23,5 +23,5 @@ def affine_camera(where: str, lens: object, width: int, height: int, fx: float, 
 def single(where: str, camera: int, what: str) -> None:
     """Refuse a camera index other than 0 for a format that holds one camera."""
     if camera != 0:
-        raise RectonnxError(f"{where}: {what} holds one camera; camera index {camera} is out "
+        raise CameraIndexError(f"{where}: {what} holds one camera; camera index {camera} is out "
                             "of range")

@@ -12,7 +12,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 
 T = TypeVar("T")
 
@@ -94,7 +94,8 @@ class Fields:
         """Element `index` of the list `key`, with an out-of-range error that says so."""
         v = self.items(key)
         if not 0 <= index < len(v):
-            raise RectonnxError(f"{self.field(key)}: {what} index {index} is out of range "
+            error = CameraIndexError if what == "camera" else RectonnxError
+            raise error(f"{self.field(key)}: {what} index {index} is out of range "
                                 f"(the file has {len(v)}: 0..{len(v) - 1})")
         return v[index]
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 from ..base import Camera
 from ..double_sphere import DoubleSphereLens
 from ..eucm import EucmLens
@@ -47,7 +47,7 @@ def read(doc: Any, where: str, camera: int = 0) -> Camera:
     key = f"cam{camera}"
     if key not in doc:
         have = sorted((k for k in doc if _CAM.match(str(k))), key=lambda k: int(k[3:]))
-        raise RectonnxError(f"{where}: camera index {camera} is out of range: no '{key}' "
+        raise CameraIndexError(f"{where}: camera index {camera} is out of range: no '{key}' "
                             f"(the file has {', '.join(have)})")
     cam = top.sub(key)
     model = cam.str("camera_model")

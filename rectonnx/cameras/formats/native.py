@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 from ..base import Camera, default_up
 from ..registry import LENSES, lens_from_params
 from .fields import Fields, build, join
@@ -57,7 +57,7 @@ def read(doc: Any, where: str, camera: int = 0) -> Camera:
         raise RectonnxError(f"{top.field('rectonnx_calibration')}: version {version} is not "
                             f"supported (this rectonnx reads version {VERSION})")
     if camera != 0:
-        raise RectonnxError(f"{where}: holds one camera; camera index {camera} is out of range")
+        raise CameraIndexError(f"{where}: holds one camera; camera index {camera} is out of range")
     A = top.matrix("pixel_matrix", 2, 2)
     if not (A[0, 0] > 0 and A[1, 1] > 0):
         raise RectonnxError(f"{top.field('pixel_matrix')}: focal lengths (diagonal) must be "

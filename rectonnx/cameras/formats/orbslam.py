@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 from ..base import Camera
 from ..kannala_brandt import KannalaBrandtLens
 from ..pinhole import PinholeLens
@@ -39,7 +39,7 @@ def read(doc: Any, where: str, camera: int = 0) -> Camera:
     first = "Camera1." if "Camera1.fx" in doc else "Camera."
     prefixes = [first] + (["Camera2."] if "Camera2.fx" in doc else [])
     if not 0 <= camera < len(prefixes):
-        raise RectonnxError(f"{where}: camera index {camera} is out of range (the file has "
+        raise CameraIndexError(f"{where}: camera index {camera} is out of range (the file has "
                             f"{len(prefixes)}: {', '.join(p + 'fx' for p in prefixes)})")
     pre = prefixes[camera]
     fx, fy = top.num(pre + "fx", positive=True), top.num(pre + "fy", positive=True)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ...errors import RectonnxError
+from ...errors import CameraIndexError, RectonnxError
 from ..base import Camera
 from ..radial import PolynomialRadialLens
 from .fields import Fields, build
@@ -38,7 +38,7 @@ def quaternion_matrix(q: np.ndarray, where: str = "extrinsic quaternion") -> np.
 
 def read(doc: Any, where: str, camera: int = 0) -> Camera:
     if camera != 0:
-        raise RectonnxError(f"{where}: a WoodScape file holds one camera; camera index "
+        raise CameraIndexError(f"{where}: a WoodScape file holds one camera; camera index "
                             f"{camera} is out of range")
     top = Fields(doc, where)
     intr = top.sub("intrinsic")
