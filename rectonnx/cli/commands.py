@@ -80,14 +80,20 @@ def _xy(v) -> str:
 
 
 def _layer_table(layers, offsets: bool = True) -> str:
+    """One row per Conv; a rig's table says how many offset fields each layer stores."""
+    rig = any(getattr(r, "cameras", 0) > 1 for r in layers)
     head = ("layer", "kernel", "stride", "dilation", "input scale", "max offset", "formulation")
-    rows = [head if offsets else head[:5] + head[6:]]
+    rows = [(head if offsets else head[:5] + head[6:]) + (("cameras",) if rig else ())]
     for r in layers:
         row = (r.name, _xy(r.kernel), _xy(r.stride), _xy(r.dilation),
                _xy(r.input_scale) if any(r.input_scale) else "-",
                f"{r.max_offset:.2f}" if r.converted else "-",
                r.formulation if r.converted else f"Conv ({r.reason})")
-        rows.append(row if offsets else row[:5] + row[6:])
+        row = row if offsets else row[:5] + row[6:]
+        if rig:
+            row += ("-" if not r.converted else "shared" if r.cameras == 1 else
+                    f"{r.cameras} fields",)
+        rows.append(row)
     return _table(rows)
 
 
@@ -103,12 +109,21 @@ def _merge_table(merges) -> str:
 # ---------------------------------------------------------------- shared steps
 
 
-def _camera(args: argparse.Namespace, warn: bool = True) -> tuple[Camera, Camera]:
-    """(the calibration as read, the camera the network sees: with --up and --crop), with
-    the crop, input-size and coverage checks done."""
+def _files(args: argparse.Namespace) -> list[str]:
+    return list(args.calib) if isinstance(args.calib, list | tuple) else [args.calib]
+
+
+def _load(args: argparse.Namespace, path: str, index) -> list[Camera]:
+    from ..cameras import load_cameras
+
+    return load_cameras(path) if index == "all" else [load_camera(path, camera=index)]
+
+
+def _checked(args: argparse.Namespace, raw: Camera, where: str, warn: bool) -> Camera:
+    """The camera the network sees (with --up and --crop), with the crop, input-size and
+    coverage checks done."""
     from ..cameras.coverage import check_camera, check_crop, check_input_size
 
-    raw = load_camera(args.calib, camera=args.camera)
     cam = raw
     up = getattr(args, "up", None)
     if up is not None:
@@ -120,11 +135,41 @@ def _camera(args: argparse.Namespace, warn: bool = True) -> tuple[Camera, Camera
     check_input_size(cam, getattr(args, "input_size", None), getattr(args, "stretch", False))
     sized = cam.resized(args.input_size[1], args.input_size[0]) \
         if getattr(args, "input_size", None) else cam
-    for w in check_camera(sized, str(args.calib)):
+    for w in check_camera(sized, where):
         if warn:
             _warn(args, w)
         args.warnings.append(w)
-    return raw, cam
+    return cam
+
+
+def _camera(args: argparse.Namespace, warn: bool = True) -> tuple[Camera, Camera]:
+    """(the calibration as read, the camera the network sees: with --up and --crop), with
+    the crop, input-size and coverage checks done; one camera (a command without rigs)."""
+    files = _files(args)
+    if len(files) > 1 or args.camera == "all":
+        raise RectonnxError(f"rectonnx {args.command}: takes one camera (rigs, several "
+                            "calibration files and --camera all are for rewrite, check and "
+                            "offsets)")
+    raw = load_camera(files[0], camera=args.camera)
+    return raw, _checked(args, raw, str(files[0]), warn)
+
+
+def _rig(args: argparse.Namespace, warn: bool = True) -> tuple[list[Camera], list[str]]:
+    """The calibrations as read: every file's --camera (all of each file's with --camera
+    all), in order, each checked as `_camera` does; and a name for each."""
+    raws, names = [], []
+    for path in _files(args):
+        cams = _load(args, path, args.camera)
+        for i, raw in enumerate(cams):
+            where = f"{path} camera {i}" if args.camera == "all" else str(path)
+            _checked(args, raw, where, warn)
+            raws.append(raw)
+            names.append(where)
+    return raws, names
+
+
+def _one_or_rig(raws: list[Camera]) -> Camera | list[Camera]:
+    return raws[0] if len(raws) == 1 else raws
 
 
 def _crop_up(args: argparse.Namespace) -> dict:
@@ -145,17 +190,18 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
     from ..rewriter import Report, rewrite
 
     src, out = Path(args.model), Path(args.output)
-    check_output_path(out, src, args.calib)
-    raw, cam = _camera(args)
+    check_output_path(out, src, *_files(args))
+    raws, names = _rig(args)
     report = Report()
     t0 = time.perf_counter()
     with Progress(args, "rewriting"), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = rewrite(src, raw, input_size=args.input_size, include=args.include,
-                        exclude=args.exclude, orientation=args.orientation, scale=args.scale,
-                        report=report, ops=args.ops, min_offset=args.min_offset,
+        model = rewrite(src, _one_or_rig(raws), input_size=args.input_size,
+                        include=args.include, exclude=args.exclude,
+                        orientation=args.orientation, scale=args.scale, report=report,
+                        ops=args.ops, min_offset=args.min_offset,
                         depthwise=not args.no_depthwise, layout=args.layout,
-                        **_crop_up(args))
+                        offsets_input=args.offsets_input, **_crop_up(args))
     for w in caught:
         if issubclass(w.category, RuntimeWarning):  # numpy arithmetic, not the user's concern
             _log(args, f"rectonnx: note: {w.message}", 2)
@@ -193,7 +239,7 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     if args.json:
         summary = {"schema": SUMMARY_SCHEMA, "rectonnx": __version__, "input": str(src),
-                   "calibration": str(args.calib), "output": str(out),
+                   "calibration": " ".join(map(str, _files(args))), "output": str(out),
                    "seconds": round(elapsed, 3), "converted": len(conv),
                    "total_conv": len(report.layers), "warnings": args.warnings,
                    **report.as_dict()}
@@ -206,8 +252,16 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
     meta = {p.key: p.value for p in model.metadata_props}
     _log(args, f"settings: {meta.get('rectonnx.settings')}; calibration sha256 "
                f"{meta.get('rectonnx.calibration_sha256')}", 2)
+    what = raws[0].model if len(raws) == 1 else \
+        f"a rig of {len(raws)} cameras ({', '.join(c.model for c in raws)}; batch element i " \
+        "is camera i)"
     _log(args, f"rectonnx: {len(conv)} of {len(report.layers)} Conv layers rectified for "
-               f"{cam.model} {w}x{h} in {elapsed:.1f} s -> {out}")
+               f"{what} {w}x{h} in {elapsed:.1f} s -> {out}")
+    if len(raws) > 1:
+        _log(args, "cameras: " + "; ".join(f"{i}: {n}" for i, n in enumerate(names)), 1)
+    if args.offsets_input:
+        _log(args, f"fleet model (key {report.settings['fleet_key']}): feed each unit's "
+                   f"offsets, made by `rectonnx offsets {out} CALIB -o UNIT.npz`")
     if report.ops:  # issue 10: pooling / ConvTranspose / Resize
         _log(args, _ops_summary(report.ops))
     return EXIT_OK
@@ -216,10 +270,11 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     from ..verify import check
 
-    raw, _ = _camera(args)
+    raws, _ = _rig(args)
     with Progress(args, "checking") as prog:
-        res = check(args.model, raw, args.rewritten, seed=args.seed, tolerance=args.tolerance,
-                    use_torch=not args.no_torch, progress=prog.set, **_crop_up(args))
+        res = check(args.model, _one_or_rig(raws), args.rewritten, seed=args.seed,
+                    tolerance=args.tolerance, use_torch=not args.no_torch,
+                    progress=prog.set, **_crop_up(args))
     if args.json:
         print(json.dumps(res.as_dict(), indent=2))
     if args.verbosity >= 1:
@@ -237,6 +292,29 @@ def cmd_check(args: argparse.Namespace) -> int:
         return EXIT_OK
     print(f"rectonnx: check FAILED: {n_bad} of {len(res.items)} checks", file=sys.stderr)
     return EXIT_CHECK_FAILED
+
+
+def cmd_offsets(args: argparse.Namespace) -> int:
+    from ..files import check_output_path
+    from ..rewriter.fleet import save_unit, unit_offsets
+
+    out = check_output_path(args.output, args.model, *_files(args))
+    raws, names = _rig(args)
+    t0 = time.perf_counter()
+    with Progress(args, "computing offsets"), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        unit = unit_offsets(args.model, _one_or_rig(raws))
+    for w in caught:
+        if not issubclass(w.category, RuntimeWarning):
+            _warn(args, str(w.message))
+    save_unit(out, unit)
+    elapsed = time.perf_counter() - t0
+    worst = max(unit.interp_error.values())
+    mb = sum(a.nbytes for a in unit.arrays.values()) / 2 ** 20
+    _log(args, f"rectonnx: {len(unit.arrays)} offset inputs (key {unit.key}, {mb:.2f} MB) for "
+               f"{len(raws)} camera{'s' if len(raws) > 1 else ''} in {elapsed:.2f} s, largest "
+               f"interpolation error {worst:.3g} px -> {out}")
+    return EXIT_OK
 
 
 def cmd_info(args: argparse.Namespace) -> int:

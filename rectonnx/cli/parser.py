@@ -14,6 +14,7 @@ from .commands import (
     cmd_calib_convert,
     cmd_check,
     cmd_info,
+    cmd_offsets,
     cmd_rewrite,
     cmd_show,
 )
@@ -107,6 +108,10 @@ def _non_negative(text: str) -> float:
     return _finite(text, zero_ok=True)
 
 
+def _index_or_all(text: str) -> int | str:
+    return "all" if text == "all" else _index(text)
+
+
 def _index(text: str) -> int:
     try:
         v = int(text)
@@ -147,9 +152,15 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show tracebacks for errors")
 
-    def camera_opts(sp: argparse.ArgumentParser, size: bool = True) -> None:
-        sp.add_argument("--camera", type=_index, default=0, metavar="INDEX",
-                        help="camera index in a multi-camera calibration (default 0)")
+    def camera_opts(sp: argparse.ArgumentParser, size: bool = True, rig: bool = False) -> None:
+        if rig:
+            sp.add_argument("--camera", type=_index_or_all, default=0, metavar="INDEX|all",
+                            help="camera index in each multi-camera calibration (default 0), "
+                                 "or 'all': every camera of each file, a rig (one batch "
+                                 "element per camera, in the files' order)")
+        else:
+            sp.add_argument("--camera", type=_index, default=0, metavar="INDEX",
+                            help="camera index in a multi-camera calibration (default 0)")
         sp.add_argument("--crop", type=_crop, metavar="X,Y,W,H",
                         help="the network sees this crop of the calibrated image (recorded "
                              "in the rewritten model; check reads it from there)")
@@ -171,9 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "with constant offsets computed from the calibration. "
                                     "Prints a per-layer table on stderr.")
     rw.add_argument("model", help="input ONNX model (never modified)")
-    rw.add_argument("calib", help="calibration file (any supported format)")
+    rw.add_argument("calib", nargs="+", metavar="CALIB",
+                    help="calibration file (any supported format); several files (or "
+                         "--camera all) make a rig: batch element i is camera i")
     rw.add_argument("output", help="output ONNX model (written atomically; not the input)")
-    camera_opts(rw)
+    camera_opts(rw, rig=True)
     rw.add_argument("--include", metavar="REGEX",
                     help="only rectify nodes (of every kind in --ops) where REGEX is found "
                          "in the node name or in the torch module path a dynamo export "
@@ -201,6 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("--no-depthwise", action="store_true",
                     help="keep depthwise Convs as Convs (onnxruntime's DeformConv costs "
                          "10-40x a depthwise Conv); a speed setting, reported")
+    rw.add_argument("--offsets-input", action="store_true",
+                    help="a fleet model: the Conv offsets are model inputs, computed per "
+                         "unit by `rectonnx offsets` (Conv only: add --ops conv where the "
+                         "model has other rectified operators)")
     rw.add_argument("--json", action="store_true",
                     help="print a machine-readable summary on stdout "
                          "(docs/rewrite_summary.schema.json)")
@@ -213,9 +230,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "(numpy; torchvision when installed) computes on the same "
                                     "input. Exit 0 pass, 1 fail.")
     ck.add_argument("model", help="original ONNX model")
-    ck.add_argument("calib", help="calibration file the model was rewritten for")
+    ck.add_argument("calib", nargs="+", metavar="CALIB",
+                    help="calibration file(s) the model was rewritten for (a rig's, in order)")
     ck.add_argument("rewritten", help="rewritten ONNX model")
-    camera_opts(ck, size=False)
+    camera_opts(ck, size=False, rig=True)
     ck.add_argument("--seed", type=int, default=0, help="seed of the random input (default 0)")
     ck.add_argument("--tolerance", type=_positive, default=1e-4,
                     help="largest per-layer error, relative to the layer output's largest "
@@ -225,6 +243,22 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     common(ck)
     ck.set_defaults(func=cmd_check, input_size=None)
+
+    off = sub.add_parser("offsets", help="a unit's offsets for a fleet model (.npz)",
+                         description="Compute the offset inputs of a model rewritten with "
+                                     "--offsets-input for one unit's calibration, as a .npz "
+                                     "whose arrays are named as the model's inputs (feed "
+                                     "them with the image; no rewrite, no graph).")
+    off.add_argument("model", help="fleet model (rewritten with --offsets-input)")
+    off.add_argument("calib", nargs="+", metavar="CALIB",
+                     help="the unit's calibration file(s) (a rig's, in order)")
+    off.add_argument("-o", "--output", required=True, metavar="NPZ",
+                     help="output .npz (written atomically)")
+    off.add_argument("--camera", type=_index_or_all, default=0, metavar="INDEX|all",
+                     help="camera index in each multi-camera calibration (default 0), or "
+                          "'all' for a rig")
+    common(off)
+    off.set_defaults(func=cmd_offsets, input_size=None)
 
     inf = sub.add_parser("info", help="list a model's Convs and what rewrite would do",
                          description="Every Conv with its kernel, stride, dilation and traced "

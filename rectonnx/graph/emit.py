@@ -54,15 +54,41 @@ def const_i64(graph: ir.Graph, data: list[int], taken: set[str], base: str) -> i
     return const(graph, np.array(data, dtype=np.int64), taken, base)
 
 
-def offsets_value(graph: ir.Graph, coarse: np.ndarray, out_size: tuple[int, int], step: int,
-                  name: str, taken: set[str], as_input: bool = False
-                  ) -> tuple[ir.Value, ir.Value]:
+def offsets_value(graph: ir.Graph, fields: list[np.ndarray], steps: list[int],
+                  out_size: tuple[int, int], name: str, taken: set[str],
+                  as_input: bool = False) -> tuple[ir.Value, ir.Value | None]:
     """The (n, 2*kh*kw, H, W) offsets of a layer as a graph value named `name`, from its
-    stored (n, 2*kh*kw, hc, wc) field: a constant, or with `as_input` a model input (a fleet
-    model, fed per unit); upsampled in-graph when coarser than the output. n is 1, or one
-    field per camera of a rig; `step` is the stored field's (1: dense, no upsample).
-    Returns (the offsets, the stored tensor's value)."""
-    coarse = np.ascontiguousarray(coarse, dtype=np.float32)
+    stored fields (C, hc, wc), one per camera (n = 1, or a rig's cameras), each at its step
+    (1: dense, no upsample). Fields of one shape are stored as one (n, C, hc, wc) tensor: a
+    constant, or with `as_input` a model input (a fleet model, fed per unit); a rig's fields
+    of different steps are upsampled one by one and concatenated (constants, which
+    onnxruntime folds when the session is created). Returns (the offsets, the stored tensor's
+    value, None when there are several)."""
+    fields = [np.ascontiguousarray(f, dtype=np.float32) for f in fields]
+    if all(f.shape == fields[0].shape for f in fields) and len(set(steps)) == 1:
+        return _upsampled(graph, np.stack(fields), steps[0], out_size, name, taken, as_input)
+    if as_input:
+        raise ValueError("a fleet model's fields share one step")
+    parts = [_upsampled(graph, f[None], st, out_size, f"{name}_camera{i}", taken)[0]
+             for i, (f, st) in enumerate(zip(fields, steps, strict=True))]
+    cat = ir.node("Concat", parts, {"axis": 0}, name=unique_name(f"rectconv/{name}", taken))
+    cat.outputs[0].name = name
+    made = {id(v.producer()) for v in parts if v.producer() is not None}
+    last = None
+    for node in graph:  # after the last of the upsamples
+        if id(node) in made:
+            last = node
+    if last is None:
+        graph.insert_before(next(iter(graph)), cat)
+    else:
+        graph.insert_after(last, cat)
+    return cat.outputs[0], None
+
+
+def _upsampled(graph: ir.Graph, coarse: np.ndarray, step: int, out_size: tuple[int, int],
+               name: str, taken: set[str], as_input: bool = False
+               ) -> tuple[ir.Value, ir.Value]:
+    """(n, C, hc, wc) stored under `name` (dense) or `name`_coarse + a Resize to `name`."""
     dense = step == 1
     stored_name = name if dense else unique_name(f"{name}_coarse", taken)
     if as_input:

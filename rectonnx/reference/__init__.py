@@ -10,6 +10,7 @@ weight and bias. Only torch needs to be installed for this module (a test depend
 from __future__ import annotations
 
 import operator
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -226,7 +227,28 @@ def trace_module(gm: torch.fx.GraphModule) -> dict[torch.fx.Node, object]:
     return maps
 
 
-def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int] | None = None,
+class Rig(nn.Module):
+    """A rig's reference: camera i's rectified module runs on the batch elements of camera
+    i (a batch of frames x cameras, element f * N + i), and the outputs go back in order.
+    Independent of the ONNX form (per-camera offsets in one DeformConv)."""
+
+    def __init__(self, modules: list[nn.Module]):
+        super().__init__()
+        self.cameras = nn.ModuleList(modules)
+
+    def forward(self, x: torch.Tensor):
+        n = len(self.cameras)
+        if x.shape[0] % n:
+            raise RectonnxError(f"a rig of {n} cameras takes a batch that is a multiple of "
+                                f"{n}, got {x.shape[0]}")
+        frames = x.reshape(-1, n, *x.shape[1:])
+        outs = [m(frames[:, i]) for i, m in enumerate(self.cameras)]
+        return torch.utils._pytree.tree_map(
+            lambda *ys: torch.stack(ys, 1).reshape(-1, *ys[0].shape[1:]), *outs)
+
+
+def rectify_module(module: nn.Module, camera: Camera | Sequence[Camera],
+                   input_size: tuple[int, int] | None = None,
                    *, settings: Settings | None = None, **knobs: Any) -> nn.Module:
     """`module` with every call of a Conv2d (kernel > 1) made a RectConv2d for `camera`.
 
@@ -237,8 +259,14 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
     (settings.Settings, as an object and/or keywords): `include`/`exclude` are searched in
     module paths (functional calls: the fx node name), `ops` are the operator kinds
     rectified (pooling, ConvTranspose2d and nearest Upsample modules: see reference/ops.py),
-    `crop` and `up` change the camera as in `rewrite`.
+    `crop` and `up` change the camera as in `rewrite`. A list of cameras gives a `Rig`.
     """
+    if not isinstance(camera, Camera):
+        cams = list(camera)
+        if len(cams) > 1:
+            return Rig([rectify_module(module, c, input_size, settings=settings, **knobs)
+                        for c in cams])
+        camera = cams[0]
     settings = Settings.build(settings, **knobs)
     ops = settings.ops
     camera = settings.network_camera(camera, input_size)

@@ -172,13 +172,13 @@ def op_entry(node: ir.Node, ctx: Context) -> OpReport:
                     (m.y.scale, m.x.scale) if isinstance(m, SpatialMap) else (0, 0), False)
 
 
-def _stored(los: list[LayerOffsets], fleet: bool) -> np.ndarray:
-    """The stored field (n, C, hc, wc): one per camera, or one for all where the cameras'
-    fields are equal (never for a fleet model, whose units' cameras differ)."""
-    coarse = np.stack([lo.coarse for lo in los])
-    if not fleet and all(np.array_equal(coarse[0], c) for c in coarse[1:]):
-        return coarse[:1]
-    return coarse
+def _fields(los: list[LayerOffsets], fleet: bool) -> list[LayerOffsets]:
+    """The fields to store: one per camera, or one for all where the cameras' fields are
+    equal (never for a fleet model, whose units' cameras differ)."""
+    if not fleet and all(lo.step == los[0].step and np.array_equal(lo.coarse, los[0].coarse)
+                         for lo in los[1:]):
+        return los[:1]
+    return los
 
 
 def _batched(node: ir.Node, off: ir.Value, n: int, chw: tuple[int, ...], ctx: Context
@@ -209,7 +209,10 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
     win = window(node, shapes)
     out_hw = spatial_shape(shapes, node.outputs[0])
     geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
-    los = ctx.rig_offsets(geom)
+    # a rig: each camera's own field (element i is its single-camera rewrite); a fleet
+    # model's inputs: one step for all, fixed by the model's input shapes
+    los = ctx.rig_offsets(geom) if s.offsets_input else \
+        [ctx.layer_offsets(geom, i) for i in range(len(ctx.cameras))]
     lo = los[0]
     entry.max_offset = max(x.max_abs for x in los)
     if entry.max_offset < s.min_offset:
@@ -222,12 +225,13 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
         oname = unique_name(
             f"rectconv_offsets_k{kh}x{kw}_s{sh}x{sw}_d{dh}x{dw}_{out_hw[0]}x"
             f"{out_hw[1]}", ctx.taken)
-        coarse = _stored(los, s.offsets_input)
-        value, stored = offsets_value(ctx.graph, coarse, lo.out_size, lo.step, oname,
-                                      ctx.taken, s.offsets_input)
-        ctx.values[geom] = value, coarse.shape[0]
+        kept = _fields(los, s.offsets_input)
+        value, stored = offsets_value(ctx.graph, [k.coarse for k in kept],
+                                      [k.step for k in kept], lo.out_size, oname, ctx.taken,
+                                      s.offsets_input)
+        ctx.values[geom] = value, len(kept)
         if s.offsets_input:
-            ctx.fleet.append(FleetInput(stored.name, geom, lo.step, coarse.shape[0]))
+            ctx.fleet.append(FleetInput(stored.name, geom, lo.step, len(kept)))
     off, n = ctx.values[geom]
     off = _batched(node, off, n, (lo.coarse.shape[0], *lo.out_size), ctx)
     home = node.graph
@@ -243,7 +247,7 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
     entry.converted = True
     entry.fallback = max(x.fallback for x in los)
     entry.offsets = ctx.values[geom][0].name
-    entry.offsets_step = lo.step
+    entry.offsets_step = min(x.step for x in los)
     entry.interp_error = max(x.interp_error for x in los)
     entry.cameras = n
 

@@ -83,4 +83,6 @@ def test_the_json_schema_documents_every_setting():
 
     schema = json.loads((ROOT / "docs" / "rewrite_summary.schema.json").read_text())
     documented = set(schema["properties"]["settings"]["properties"])
-    assert documented == set(Settings().as_dict()) | {"input_size", "camera_model"}
+    # besides the knobs: what the report adds (a rig's cameras, a fleet model's key)
+    assert documented == set(Settings().as_dict()) | {"input_size", "camera_model", "cameras",
+                                                      "fleet_key"}
