@@ -178,12 +178,16 @@ def upgrade_opset(model: ir.Model) -> ir.Model:
     return model
 
 
+OFFSETS_INPUT_PREFIX = "rectconv_offsets_"  # a fleet model's offsets inputs (not images)
+
+
 def image_input(model: ir.Model) -> ir.Value:
     """The model's one rank-4 input (NCHW, or NHWC: `image_layout`) that is not an
-    initializer."""
+    initializer, nor a fleet model's offsets input."""
     inits = set(model.graph.initializers)
     cands = [i for i in model.graph.inputs if i.name not in inits
-             and i.shape is not None and len(i.shape) == 4]
+             and i.shape is not None and len(i.shape) == 4
+             and not i.name.startswith(OFFSETS_INPUT_PREFIX)]
     if len(cands) != 1:
         names = [i.name for i in cands]
         raise RectonnxError(f"model needs exactly one NCHW image input, found {len(cands)} "

@@ -103,18 +103,21 @@ def _rig_batch(prep: Prepared, n: int) -> None:
                             f"cameras needs a batch of 1 (made {n}), {n}, or a dynamic one")
     if b == n:
         return
+    outputs = prep.model.graph.outputs
+    recorded = [v.shape for v in outputs]
+    for v in outputs:  # what the export recorded holds for batch 1: inferred anew
+        v.shape = None if v.shape is None else ir.Shape([None] * len(v.shape))
     shapes = infer_shapes(prep.model, batch=n)
-    for v in prep.model.graph.outputs:
+    for v, old in zip(outputs, recorded, strict=True):
         s = shapes.get(v.name)
         if s and isinstance(s[0], int) and s[0] != n:
             raise RectonnxError(
-                f"the model fixes its batch inside the graph: output '{v.name}' keeps a batch "
+                f"the model fixes its batch inside the graph: output '{v.name}' has a batch "
                 f"of {s[0]} when the input has {n} images; export it with a dynamic batch for "
                 f"a rig of {n} cameras")
+        v.shape = old if old is None or not s else ir.Shape(
+            [d if d is not None else o for d, o in zip(s, old, strict=True)])
     image.shape = ir.Shape([n, *list(image.shape)[1:]])
-    for v in prep.model.graph.outputs:
-        if v.shape is not None and len(v.shape) and isinstance(v.shape[0], int):
-            v.shape = ir.Shape([n, *list(v.shape)[1:]])
 
 
 def _model_digest(model: onnx.ModelProto | str | Path) -> str:

@@ -50,6 +50,9 @@ from .deform_conv import deform_conv, torch_deform_conv
 from .geometry import PARTS, tap_grid
 
 TOLERANCE = 1e-4  # per-layer max |ORT - reference| / max |reference|
+# a fleet model fed with a unit's offsets against the constant rewrite for that unit: the
+# two may store a field at different steps, each within the 0.01 px interpolation bound
+FLEET_TOLERANCE = 1e-3
 GRID_SAMPLES = 64  # output locations per layer whose taps the geometric check follows
 # The geometric check's limit, input-feature pixels, is this times the bound the layer's
 # offsets are stored with (README "How the offsets are stored": 0.01 px, or the larger error
@@ -100,19 +103,26 @@ def _attrs(node: onnx.NodeProto) -> dict:
     return {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
 
 
-def _provenance(res: CheckResult, out: onnx.ModelProto, camera: Camera,
+def _provenance(res: CheckResult, out: onnx.ModelProto, cameras: list[Camera],
                 settings: Settings, size: tuple[int, int], recorded: str) -> None:
-    """1. The metadata names this calibration, as the network saw it."""
-    want = provenance.calibration_hash(settings.network_camera(camera, size))
+    """1. The metadata names this calibration (a rig's, in order), as the network saw it."""
+    want = provenance.rig_hash([settings.network_camera(c, size) for c in cameras])
     h, w = size
+    n = recorded.count(",") + 1 if recorded else 0
+    if n != len(cameras):
+        detail = (f"model was rewritten for {n} camera(s), {len(cameras)} given "
+                  "(a rig: every calibration file, in order, or --camera all)")
+    else:
+        detail = "" if want == recorded else (
+            f"model was rewritten for calibration {recorded[:12]}..., this one at {w}x{h} "
+            f"is {want[:12]}... (other file, --camera?)")
     res.items.append(CheckItem("calibration", "metadata names this calibration", None, None,
-                               want == recorded, "" if want == recorded else
-                               f"model was rewritten for calibration {recorded[:12]}..., this "
-                               f"one at {w}x{h} is {want[:12]}... (other file, --camera?)"))
+                               want == recorded, detail))
 
 
 def _reproduction(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
-                  camera: Camera, settings: Settings, size: tuple[int, int]) -> Report:
+                  camera: Camera | list[Camera], settings: Settings, size: tuple[int, int]
+                  ) -> Report:
     """2. A fresh rewrite with the recorded settings gives the same model (or offsets);
     returns that rewrite's report."""
     report = Report()
@@ -158,13 +168,16 @@ def _nested_deform_convs(graph: onnx.GraphProto, inside: bool = False) -> list[s
 
 def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
                 size: tuple[int, int], seed: int, layout: str,
-                say: Callable[[str], None]) -> dict[str, np.ndarray] | None:
-    """3. Both models run on one seeded input; returns every tensor a DeformConv reads or
-    writes in the rewritten run (None when it did not run)."""
+                say: Callable[[str], None], cameras: int = 1,
+                feeds: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray] | None:
+    """3. Both models run on one seeded input (a rig: one image per camera; a fleet model:
+    with this unit's offsets as `feeds`); returns every tensor a DeformConv reads or writes
+    in the rewritten run (None when it did not run)."""
     h, w = size
+    feeds = feeds or {}
     inp = image_input_proto(out)
-    others = [i.name for i in out.graph.input
-              if i.name != inp.name and i.name not in {t.name for t in out.graph.initializer}]
+    others = [i.name for i in out.graph.input if i.name != inp.name and i.name not in feeds
+              and i.name not in {t.name for t in out.graph.initializer}]
     if others:
         raise RectonnxError(f"check feeds one image input; the model also needs {others}")
     if inp.type.tensor_type.elem_type != onnx.TensorProto.FLOAT:
@@ -173,7 +186,8 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     dims = inp.type.tensor_type.shape.dim
     ca = 3 if layout == "nhwc" else 1
     c = dims[ca].dim_value if dims[ca].HasField("dim_value") and dims[ca].dim_value > 0 else 3
-    n = dims[0].dim_value if dims[0].HasField("dim_value") and dims[0].dim_value > 0 else 1
+    n = dims[0].dim_value if dims[0].HasField("dim_value") and dims[0].dim_value > 0 \
+        else cameras
     shape = (n, h, w, c) if layout == "nhwc" else (n, c, h, w)
     x = np.random.default_rng(seed).random(shape, dtype=np.float32)
     inits = {t.name for t in out.graph.initializer}
@@ -192,7 +206,7 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     try:
         sess = _ort_session(probe)
         names = [o.name for o in sess.get_outputs()]
-        vals = dict(zip(names, sess.run(None, {inp.name: x}), strict=True))
+        vals = dict(zip(names, sess.run(None, {inp.name: x, **feeds}), strict=True))
     except Exception as e:  # onnxruntime raises its own types
         res.items.append(CheckItem("onnxruntime", "rewritten model runs", None, None, False,
                                    f"{type(e).__name__}: {str(e)[:300]}"))
@@ -201,7 +215,12 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     say("running the original model")
     try:
         sess0 = _ort_session(orig)
-        ys0 = sess0.run(None, {sess0.get_inputs()[0].name: x})
+        i0 = sess0.get_inputs()[0]
+        if i0.shape and i0.shape[0] == 1 and x.shape[0] > 1:  # a rig's batch, image by image
+            parts = [sess0.run(None, {i0.name: x[b:b + 1]}) for b in range(x.shape[0])]
+            ys0 = [np.concatenate(ys) for ys in zip(*parts, strict=True)]
+        else:
+            ys0 = sess0.run(None, {i0.name: x})
     except Exception as e:
         res.items.append(CheckItem("onnxruntime", "original model runs at this size", None,
                                    None, False, f"{type(e).__name__}: {str(e)[:300]}"))
@@ -349,11 +368,14 @@ def _grid_locations(out_hw: tuple[int, int], stored: np.ndarray | None, regular_
     return ok
 
 
-def _geometry(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto, camera: Camera,
-              settings: Settings, size: tuple[int, int], vals: dict[str, np.ndarray],
-              report: Report, seed: int, say: Callable[[str], None]) -> None:
-    """5. The taps of a sample of locations of every DeformConv form the method's grid."""
-    cam = settings.network_camera(camera, size)
+def _geometry(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
+              cameras: list[Camera], settings: Settings, size: tuple[int, int],
+              vals: dict[str, np.ndarray], report: Report, seed: int,
+              say: Callable[[str], None]) -> None:
+    """5. The taps of a sample of locations of every DeformConv form the method's grid
+    (a rig: batch element i with camera i's geometry)."""
+    cams = [settings.network_camera(c, size) for c in cameras]
+    cam = cams[0]
     say("tracing the original model")
     prep = prepare(orig, cam.height, cam.width, layout=settings.layout)
     maps = trace(prep.model.graph, prep.shapes, prep.starts)
@@ -374,23 +396,27 @@ def _geometry(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto, cam
                                        "writes this DeformConv's output"))
             continue
         bound = bounds.get(n.name, INTERP_TOLERANCE)
-        item = _layer_grid(n, conv, m, prep.shapes, out, vals, cam, settings,
-                           GRID_FACTOR * bound, np.random.default_rng([seed, k]), what)
-        if bound > INTERP_TOLERANCE:
-            item.detail += (f"; limit from the layer's interpolation error {bound:.3g} px "
-                            "(offsets capped in size)")
-        res.items.append(item)
+        for i, cam in enumerate(cams):
+            item = _layer_grid(n, conv, m, prep.shapes, out, vals, cam, settings,
+                               GRID_FACTOR * bound, np.random.default_rng([seed, k]), what, i)
+            if len(cams) > 1:
+                item.name = f"{n.name} [camera {i}]"
+            if bound > INTERP_TOLERANCE:
+                item.detail += (f"; limit from the layer's interpolation error {bound:.3g} px "
+                                "(offsets capped in size)")
+            res.items.append(item)
 
 
 def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelProto,
                 vals: dict[str, np.ndarray], cam: Camera, settings: Settings, limit: float,
-                rng: np.random.Generator, what: str) -> CheckItem:
+                rng: np.random.Generator, what: str, element: int = 0) -> CheckItem:
     win = window(conv, shapes)
     (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
     a = _attrs(n)
     og = int(a.get("offset_group", 1))
     dk = tuple(a.get("kernel_shape", (kh, kw)))
-    off = _tensor(out, vals, n.input[2]).astype(np.float64)[0]  # (2 * og * T', H, W)
+    off = _tensor(out, vals, n.input[2]).astype(np.float64)
+    off = off[element if off.shape[0] > element else 0]  # (2 * og * T', H, W)
     h, w = off.shape[1:]
     oy, ox = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64),
                          indexing="ij")
@@ -423,7 +449,8 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
         return rays
 
     up = cam.up if settings.orientation == "up" else None
-    ok = _grid_locations((h, w), _stored_field(out, n.input[2]), regular_eq, centre_rays, up)
+    stored = _stored_field(out, n.input[2]) if element == 0 else None
+    ok = _grid_locations((h, w), stored, regular_eq, centre_rays, up)
     cand = np.flatnonzero(ok)
     if cand.size == 0:
         return CheckItem(n.name, what, None, limit, True,
@@ -447,15 +474,56 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
     return CheckItem(n.name, what, value, limit, value <= limit, detail)
 
 
-def check(original: onnx.ModelProto | str | Path, camera: Camera,
+def _fleet(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
+           cameras: list[Camera], settings: Settings, size: tuple[int, int], seed: int,
+           layout: str, say: Callable[[str], None]) -> tuple[dict[str, np.ndarray], Report]:
+    """1-2 for a fleet model: this unit's offsets (rewriter/fleet.py), and the model fed
+    with them against the constant rewrite for this calibration, on one seeded input (equal
+    within the tolerance of the stored fields' interpolation: the constant rewrite may store
+    this camera's fields at other steps)."""
+    from ..rewriter.fleet import unit_offsets
+
+    say("computing this unit's offsets")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        unit = unit_offsets(out, cameras)
+        report = Report()
+        const = rewrite(orig, cameras[0] if len(cameras) == 1 else cameras, input_size=size,
+                        settings=Settings.build(settings, offsets_input=False), report=report)
+    err = max(unit.interp_error.values())
+    res.items.append(CheckItem(
+        "fleet", "this unit's offsets at the model's steps (interpolation error, px)", err,
+        INTERP_TOLERANCE, err <= INTERP_TOLERANCE,
+        f"key {unit.key}, {len(unit.arrays)} offset inputs" + (
+            "" if err <= INTERP_TOLERANCE else "; the fleet model's steps are too coarse "
+            "for this unit: rewrite it with the most distorted unit's calibration")))
+    inp = image_input_proto(out)
+    h, w = size
+    n = len(cameras)
+    x = np.random.default_rng([seed, 1]).random(
+        (n, h, w, 3) if layout == "nhwc" else (n, 3, h, w), dtype=np.float32)
+    ys = _ort_session(out).run(None, {inp.name: x, **unit.arrays})
+    y0 = _ort_session(const).run(None, {inp.name: x})
+    worst = max(float(np.abs(a.astype(np.float64) - b).max() / (np.abs(b).max() or 1.0))
+                for a, b in zip(ys, y0, strict=True))
+    res.items.append(CheckItem("constant rewrite", "fed with this unit's offsets = the "
+                               "constant rewrite for it (max rel.)", worst, FLEET_TOLERANCE,
+                               worst <= FLEET_TOLERANCE))
+    return unit.arrays, report
+
+
+def check(original: onnx.ModelProto | str | Path, camera: Camera | list[Camera],
           rewritten: onnx.ModelProto | str | Path, *, seed: int = 0, tolerance: float = TOLERANCE,
           use_torch: bool = True, progress: Callable[[str], None] | None = None,
           crop: tuple[int, int, int, int] | None = None,
           up: tuple[float, float, float] | None = None) -> CheckResult:
     """Run the five checks of the module docstring. `camera` is the calibration as given to
-    `rewrite` (before its crop, up direction and resize, which are read from the metadata);
-    `crop` / `up` replace the recorded ones (for models written before they were recorded)."""
+    `rewrite` (before its crop, up direction and resize, which are read from the metadata),
+    or a rig's list of them in order; `crop` / `up` replace the recorded ones (for models
+    written before they were recorded). A fleet model (`offsets_input`) is checked with this
+    unit's offsets, against the constant rewrite for it instead of a reproduction."""
     say = progress or (lambda s: None)
+    cameras = [camera] if isinstance(camera, Camera) else list(camera)
     orig = load_proto(original)
     out = load_proto(rewritten)
     where = "model" if isinstance(rewritten, onnx.ModelProto) else str(rewritten)
@@ -464,12 +532,16 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
         settings = Settings.build(settings, **({"crop": crop} if crop is not None else {}),
                                   **({"up": up} if up is not None else {}))
     res = CheckResult(settings={**settings.as_dict(), "input_size": [size[1], size[0]]})
-    _provenance(res, out, camera, settings, size, recorded)
-    say("rewriting the original again")
-    report = _reproduction(res, orig, out, camera, settings, size)
     layout = image_layout(ir.from_proto(out), settings.layout)
-    vals = _end_to_end(res, orig, out, size, seed, layout, say)
+    feeds = None
+    if settings.offsets_input:
+        feeds, report = _fleet(res, orig, out, cameras, settings, size, seed, layout, say)
+    else:
+        _provenance(res, out, cameras, settings, size, recorded)
+        say("rewriting the original again")
+        report = _reproduction(res, orig, out, camera, settings, size)
+    vals = _end_to_end(res, orig, out, size, seed, layout, say, len(cameras), feeds)
     if vals is not None:
         _per_layer(res, out, vals, tolerance, use_torch, say)
-        _geometry(res, orig, out, camera, settings, size, vals, report, seed, say)
+        _geometry(res, orig, out, cameras, settings, size, vals, report, seed, say)
     return res
