@@ -64,6 +64,11 @@ from ..graph.nodes import (
 from ..settings import Settings
 from .report import LayerReport, OpReport
 
+# a fleet model stores each field this many times finer than its rewrite camera needs: the
+# bilinear interpolation error grows with the square of the step, so units up to ~4x as
+# curved still meet the tolerance (rewriter/fleet.py warns for those that do not)
+FLEET_MARGIN = 2
+
 
 @dataclass
 class FleetInput:
@@ -114,10 +119,12 @@ class Context:
                                               step=step)
         return self.offsets[key]
 
-    def rig_offsets(self, geom: ConvGeometry) -> list[LayerOffsets]:
-        """Every camera's offsets of `geom` at one step: the finest any camera needs."""
+    def fleet_offsets(self, geom: ConvGeometry) -> list[LayerOffsets]:
+        """Every camera's offsets of `geom` at a fleet model's step: the finest any of the
+        rewrite's cameras needs, made FLEET_MARGIN times finer, so that units more
+        distorted than these still interpolate within the tolerance."""
         los = [self.layer_offsets(geom, i) for i in range(len(self.cameras))]
-        step = min(lo.step for lo in los)
+        step = max(1, min(lo.step for lo in los) // FLEET_MARGIN)
         return [lo if lo.step == step else self.layer_offsets(geom, i, step)
                 for i, lo in enumerate(los)]
 
@@ -211,7 +218,7 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
     geom = ConvGeometry(win.kernel, win.stride, win.dilation, win.pads, out_hw, m.y, m.x)
     # a rig: each camera's own field (element i is its single-camera rewrite); a fleet
     # model's inputs: one step for all, fixed by the model's input shapes
-    los = ctx.rig_offsets(geom) if s.offsets_input else \
+    los = ctx.fleet_offsets(geom) if s.offsets_input else \
         [ctx.layer_offsets(geom, i) for i in range(len(ctx.cameras))]
     lo = los[0]
     entry.max_offset = max(x.max_abs for x in los)

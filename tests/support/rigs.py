@@ -13,7 +13,7 @@ from rectonnx.cameras import Camera
 from rectonnx.cameras.radial import PolynomialRadialLens
 
 
-def _turned(up: np.ndarray, pitch_deg: float, roll_deg: float) -> np.ndarray:
+def turned(up: np.ndarray, pitch_deg: float, roll_deg: float) -> np.ndarray:
     """`up` as seen by a camera pitched by `pitch_deg` (about its x axis) and rolled by
     `roll_deg` (about its optical axis)."""
     p, r = np.radians(pitch_deg), np.radians(roll_deg)
@@ -31,6 +31,6 @@ def woodscape_rig(front: Camera) -> list[Camera]:
     coeffs = lens.coeffs.copy()
     coeffs[2:] *= 0.85
     return [front,
-            front.with_up(_turned(front.up, 25, 10)),
-            front.with_up(_turned(front.up, 35, -15)),
+            front.with_up(turned(front.up, 25, 10)),
+            front.with_up(turned(front.up, 35, -15)),
             replace(front, lens=PolynomialRadialLens(coeffs))]
