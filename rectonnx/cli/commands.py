@@ -274,7 +274,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     with Progress(args, "checking") as prog:
         res = check(args.model, _one_or_rig(raws), args.rewritten, seed=args.seed,
                     tolerance=args.tolerance, use_torch=not args.no_torch,
-                    progress=prog.set, **_crop_up(args))
+                    progress=prog.set, unit_file=args.offsets, **_crop_up(args))
     if args.json:
         print(json.dumps(res.as_dict(), indent=2))
     if args.verbosity >= 1:

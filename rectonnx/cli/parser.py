@@ -238,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--tolerance", type=_positive, default=1e-4,
                     help="largest per-layer error, relative to the layer output's largest "
                          "value (default 1e-4)")
+    ck.add_argument("--offsets", metavar="NPZ",
+                    help="a fleet model: check this unit file (from `rectonnx offsets`) "
+                         "instead of computing the unit's offsets")
     ck.add_argument("--no-torch", action="store_true",
                     help="skip the torchvision reference even if torch is installed")
     ck.add_argument("--json", action="store_true", help="print the results as JSON on stdout")

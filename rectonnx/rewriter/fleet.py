@@ -30,6 +30,7 @@ from ..errors import RectonnxError
 from ..files import write_atomic
 from ..geometry.kernels import INTERP_TOLERANCE, ConvGeometry, layer_offsets
 from ..geometry.maps import AxisMap
+from ..paths import check_input_file
 from . import provenance
 from .run import FLEET_KEY, network_cameras
 
@@ -121,11 +122,12 @@ def load_unit(path: str | Path, model: onnx.ModelProto | str | Path) -> dict[str
     proto = model if isinstance(model, onnx.ModelProto) else \
         onnx.load(str(model), load_external_data=False)
     spec = fleet_spec(proto, where)
+    check_input_file(path, "unit file")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise RectonnxError(f"{path}: not a unit file (.npz): {e}") from e
+    except (OSError, ValueError, EOFError) as e:
+        raise RectonnxError(f"{path}: not a unit file (.npz from rectonnx offsets): {e}") from e
     want = {r["input"]: r for r in spec["inputs"]}
     keys = sorted({k.rsplit(".", 1)[-1] for k in arrays if "." in k})
     if set(arrays) != set(want):

@@ -473,14 +473,14 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
 
 def _fleet(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
            cameras: list[Camera], settings: Settings, size: tuple[int, int], seed: int,
-           layout: str, tolerance: float, say: Callable[[str], None]
-           ) -> tuple[dict[str, np.ndarray], Report]:
+           layout: str, tolerance: float, say: Callable[[str], None],
+           unit_file: str | Path | None = None) -> tuple[dict[str, np.ndarray], Report]:
     """1-2 for a fleet model: this unit's offsets (rewriter/fleet.py), and the model fed
     with them against the constant rewrite for this calibration, on one seeded input: equal
     within `tolerance` where the two store the fields at the same steps; reported only where
     the constant rewrite chose other steps (they then differ by the interpolation of the
     stored fields, most near the up/down poles, which the tolerance does not bound)."""
-    from ..rewriter.fleet import fleet_spec, unit_offsets
+    from ..rewriter.fleet import fleet_spec, load_unit, unit_offsets
 
     say("computing this unit's offsets")
     with warnings.catch_warnings():
@@ -496,12 +496,20 @@ def _fleet(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
         f"key {unit.key}, {len(unit.arrays)} offset inputs" + (
             "" if err <= INTERP_TOLERANCE else "; the fleet model's steps are too coarse "
             "for this unit: rewrite it with the most distorted unit's calibration")))
+    arrays = unit.arrays
+    if unit_file is not None:  # a unit file as shipped: this model's, and this unit's
+        arrays = load_unit(unit_file, out)
+        diff = max(float(np.abs(arrays[k].astype(np.float64) - a).max())
+                   for k, a in unit.arrays.items())
+        res.items.append(CheckItem("unit file", f"{Path(unit_file).name} holds this "
+                                   "calibration's offsets (max |diff|, px)", diff, 1e-6,
+                                   diff <= 1e-6))
     inp = image_input_proto(out)
     h, w = size
     n = len(cameras)
     x = np.random.default_rng([seed, 1]).random(
         (n, h, w, 3) if layout == "nhwc" else (n, 3, h, w), dtype=np.float32)
-    ys = _ort_session(out).run(None, {inp.name: x, **unit.arrays})
+    ys = _ort_session(out).run(None, {inp.name: x, **arrays})
     y0 = _ort_session(const).run(None, {inp.name: x})
     worst = max(float(np.abs(a.astype(np.float64) - b).max() / (np.abs(b).max() or 1.0))
                 for a, b in zip(ys, y0, strict=True))
@@ -513,19 +521,21 @@ def _fleet(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
         worst, tolerance if same else None, worst <= tolerance or not same,
         "" if same else f"reported only: the constant rewrite stores this camera's fields at "
                         f"steps {own}, the fleet model at {steps}"))
-    return unit.arrays, report
+    return arrays, report
 
 
 def check(original: onnx.ModelProto | str | Path, camera: Camera | list[Camera],
           rewritten: onnx.ModelProto | str | Path, *, seed: int = 0, tolerance: float = TOLERANCE,
           use_torch: bool = True, progress: Callable[[str], None] | None = None,
           crop: tuple[int, int, int, int] | None = None,
-          up: tuple[float, float, float] | None = None) -> CheckResult:
+          up: tuple[float, float, float] | None = None,
+          unit_file: str | Path | None = None) -> CheckResult:
     """Run the five checks of the module docstring. `camera` is the calibration as given to
     `rewrite` (before its crop, up direction and resize, which are read from the metadata),
     or a rig's list of them in order; `crop` / `up` replace the recorded ones (for models
     written before they were recorded). A fleet model (`offsets_input`) is checked with this
-    unit's offsets, against the constant rewrite for it instead of a reproduction."""
+    unit's offsets (those of `unit_file`, a .npz from `rectonnx offsets`, when given),
+    against the constant rewrite for it instead of a reproduction."""
     say = progress or (lambda s: None)
     cameras = [camera] if isinstance(camera, Camera) else list(camera)
     orig = load_proto(original)
@@ -540,7 +550,10 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera | list[Camera],
     feeds = None
     if settings.offsets_input:
         feeds, report = _fleet(res, orig, out, cameras, settings, size, seed, layout,
-                               tolerance, say)
+                               tolerance, say, unit_file)
+    elif unit_file is not None:
+        raise RectonnxError(f"--offsets {unit_file}: {where} is not a fleet model (rewritten "
+                            "with --offsets-input); its offsets are constants")
     else:
         _provenance(res, out, cameras, settings, size, recorded)
         say("rewriting the original again")

@@ -1,0 +1,130 @@
+"""Rigs and fleets through the command line (issue 17): several calibration files or
+`--camera all` make a rig model that `check` verifies per camera; `--offsets-input` and
+`rectonnx offsets` make a fleet model and its unit files; the bad input of both (cameras of
+different sizes, a camera index past the file's, a unit file of another model, a rig checked
+with the wrong cameras) gives a one-line error or a failed check, and writes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import onnx
+import pytest
+
+from rectonnx.cameras.formats.native import dumps
+from rectonnx.cli import main
+from tests.conftest import CALIB, FIXTURES, run_ort
+from tests.support.rigs import woodscape_rig
+
+MODEL = FIXTURES / "tiny_fcn.onnx"
+FRONT = FIXTURES / "woodscape_front_FV.json"
+TUMVI = CALIB / "basalt" / "tumvi_512_ds_calib.json"
+SIZE = "160x121"
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse's usage errors
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def rig_files(tmp_path_factory, woodscape) -> list:
+    """The four cameras of tests/support/rigs.py as rectonnx calibration files."""
+    d = tmp_path_factory.mktemp("rig")
+    files = []
+    for i, cam in enumerate(woodscape_rig(woodscape)):
+        f = d / f"cam{i}.json"
+        f.write_text(dumps(cam))
+        files.append(f)
+    return files
+
+
+def test_several_files_make_a_rig_that_check_verifies(rig_files, tmp_path, capsys):
+    out = tmp_path / "rig.onnx"
+    code, _, err = run_cli(capsys, "rewrite", MODEL, *rig_files, out, "--input-size", SIZE)
+    assert code == 0
+    assert "for a rig of 4 cameras" in err and "cameras" in err.splitlines()[0]
+    assert "4 fields" in err  # the per-layer table says what each layer stores
+    meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert meta["rectonnx.rig_cameras"] == "4"
+    code, _, err = run_cli(capsys, "check", MODEL, *rig_files, out)
+    assert code == 0, err
+    assert "[camera 3]" in err and "check passed" in err
+    code, _, err = run_cli(capsys, "check", MODEL, *reversed(rig_files), out)
+    assert code == 1 and "calibration" in err  # the cameras' order matters
+    code, _, err = run_cli(capsys, "check", MODEL, *rig_files[:3], out)
+    assert code == 1 and "rewritten for 4 camera(s), 3 given" in err
+
+
+def test_camera_all_reads_every_camera_of_a_stereo_file(tmp_path, capsys):
+    out = tmp_path / "stereo.onnx"
+    code, out_json, err = run_cli(capsys, "rewrite", MODEL, TUMVI, out, "--camera", "all",
+                                  "--input-size", "128x128", "--json")
+    assert code == 0, err
+    summary = json.loads(out_json)
+    assert summary["settings"]["cameras"] == ["double_sphere", "double_sphere"]
+    assert f"1: {TUMVI} camera 1" in err
+    x = np.random.default_rng(0).random((4, 3, 128, 128), dtype=np.float32)
+    assert run_ort(str(out), {"x": x})[0].shape[0] == 4  # frames x cameras
+    code, _, err = run_cli(capsys, "check", MODEL, TUMVI, out, "--camera", "all")
+    assert code == 0, err
+
+
+def test_fleet_workflow(tmp_path, capsys, rig_files):
+    """rewrite --offsets-input once; rectonnx offsets per unit; check with the unit file;
+    the unit file fed to onnxruntime with np.load alone."""
+    fleet = tmp_path / "fleet.onnx"
+    code, _, err = run_cli(capsys, "rewrite", MODEL, FRONT, fleet, "--offsets-input",
+                           "--input-size", SIZE)
+    assert code == 0 and "fleet model (key" in err
+    unit = tmp_path / "unit1.npz"
+    code, _, err = run_cli(capsys, "offsets", fleet, rig_files[1], "-o", unit)
+    assert code == 0 and "2 offset inputs" in err, err
+    code, _, err = run_cli(capsys, "check", MODEL, rig_files[1], fleet, "--offsets", unit)
+    assert code == 0, err
+    assert "holds this calibration's offsets" in err
+    with np.load(unit) as z:
+        feeds = {k: z[k] for k in z.files}
+    x = np.zeros((1, 3, 121, 160), np.float32)
+    assert np.isfinite(run_ort(str(fleet), {"x": x, **feeds})[0]).all()
+    code, _, err = run_cli(capsys, "check", MODEL, rig_files[2], fleet, "--offsets", unit)
+    assert code == 1 and "unit file" in err  # another unit's file
+
+
+def test_a_unit_file_for_another_model_is_refused(tmp_path, capsys):
+    a, b = tmp_path / "a.onnx", tmp_path / "b.onnx"
+    assert run_cli(capsys, "rewrite", MODEL, FRONT, a, "--offsets-input", "--input-size",
+                   SIZE)[0] == 0
+    assert run_cli(capsys, "rewrite", MODEL, FRONT, b, "--offsets-input", "--input-size",
+                   "320x242")[0] == 0
+    unit = tmp_path / "a.npz"
+    assert run_cli(capsys, "offsets", a, FRONT, "-o", unit)[0] == 0
+    code, _, err = run_cli(capsys, "check", MODEL, FRONT, b, "--offsets", unit)
+    assert code == 2 and "made for another model, input size or settings" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["rewrite", MODEL, FRONT, TUMVI, "OUT"], "cannot share one model: camera 0 reaches the "
+                                              "network at 1280x966, camera 1 at 512x512"),
+    (["rewrite", MODEL, TUMVI, "OUT", "--camera", "2"], "camera index 2 is out of range"),
+    (["rewrite", MODEL, FRONT, "OUT", "--camera", "1"], "holds one camera; camera index 1"),
+    (["offsets", MODEL, FRONT, "-o", "OUT"], "not a fleet model"),
+    (["show", TUMVI, "-o", "OUT", "--camera", "all"], "expected a camera index (0, 1, ...), "
+                                                      "got 'all'"),
+    (["check", MODEL, FRONT, MODEL, "--offsets", FRONT], "has no rectonnx metadata"),
+], ids=["sizes", "index-past-count", "single-camera-file", "offsets-of-constant-model",
+        "show-all", "offsets-of-plain-model"])
+def test_rig_and_fleet_bad_input(argv, message, tmp_path, capsys):
+    out = tmp_path / "out.bin"
+    argv = [out if a == "OUT" else a for a in argv]
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2 and message in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
