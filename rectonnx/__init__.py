@@ -5,7 +5,8 @@ RectConv (Griffiths & Dansereau) as an ONNX graph pass: every Conv with a kernel
 so that each kernel sees a locally rectified patch.
 
 The API mirrors the command line: `rewrite` (rectonnx rewrite), `check` (rectonnx check),
-`inspect_model` (rectonnx info), `kernel_figure` (rectonnx show), `load_camera`, and
+`inspect_model` (rectonnx info), `kernel_figure` (rectonnx show), `unit_offsets` /
+`save_unit` / `load_unit` (rectonnx offsets), `load_camera` / `load_cameras`, and
 `save_model` (the atomic writer rewrite uses). Each name is imported on first use, so that
 `import rectonnx` (and `rectonnx --version`) stays fast.
 """
@@ -20,6 +21,7 @@ from .version import __version__
 _API = {
     "Camera": "rectonnx.cameras",
     "load_camera": "rectonnx.cameras",
+    "load_cameras": "rectonnx.cameras",
     "RectonnxError": "rectonnx.errors",
     "kernel_figure": "rectonnx.cli.figures",
     "save_model": "rectonnx.files",
@@ -28,13 +30,16 @@ _API = {
     "Report": "rectonnx.rewriter",
     "rewrite": "rectonnx.rewriter",
     "Settings": "rectonnx.settings",
+    "unit_offsets": "rectonnx.rewriter.fleet",
+    "save_unit": "rectonnx.rewriter.fleet",
+    "load_unit": "rectonnx.rewriter.fleet",
     "CheckResult": "rectonnx.verify",
     "check": "rectonnx.verify",
 }
 
 __all__ = ["Camera", "CheckResult", "RectonnxError", "Report", "Settings", "__version__",
            "camera_coverage", "check", "inspect_model", "kernel_figure", "load_camera",
-           "rewrite", "save_model"]
+           "load_cameras", "load_unit", "rewrite", "save_model", "save_unit", "unit_offsets"]
 
 
 def __getattr__(name: str) -> Any:

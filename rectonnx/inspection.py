@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
+import json
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,8 @@ import onnx_ir as ir
 from .cameras import Camera
 from .errors import RectonnxError
 from .graph.prepare import image_input_proto, image_layout, load_proto, spatial_axes
-from .rewriter import Report, rewrite
+from .rewriter import Report, provenance, rewrite
+from .rewriter.run import FLEET_KEY
 
 DEFAULT_SIZE = (512, 512)  # (H, W) assumed by `info` for a model of dynamic size
 
@@ -49,6 +51,23 @@ class Inspection:
     error: str | None
     warnings: list[str]
     with_camera: bool
+    rewritten: dict = field(default_factory=dict)  # a rewritten model's own record
+
+
+def rewritten_record(model: onnx.ModelProto) -> dict:
+    """What a rewritten model says about itself: version, cameras (their hashes in batch
+    order), input size, and a fleet model's key and inputs; {} for a model not rewritten."""
+    if not provenance.is_rewritten(model):
+        return {}
+    meta = provenance.metadata(model)
+    _, size, hashes = provenance.read(model)
+    out = {"rectonnx": meta.get("rectonnx.version", ""), "input_size": [size[1], size[0]],
+           "cameras": hashes.split(",") if hashes else []}
+    if FLEET_KEY in meta:
+        spec = json.loads(meta[FLEET_KEY])
+        out["fleet_key"] = spec.get("key", "")
+        out["offsets_inputs"] = [r.get("input", "") for r in spec.get("inputs", [])]
+    return out
 
 
 def inspect_model(model: onnx.ModelProto | str | Path, camera: Camera | None = None,
@@ -73,4 +92,4 @@ def inspect_model(model: onnx.ModelProto | str | Path, camera: Camera | None = N
         except RectonnxError as e:
             error = str(e)
     return Inspection(report, tuple(size), source, error, [str(w.message) for w in caught],
-                      camera is not None)
+                      camera is not None, rewritten_record(proto))

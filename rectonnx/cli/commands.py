@@ -328,8 +328,17 @@ def cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"input_size": [w, h], "size_source": ins.size_source,
                           "error": ins.error, "warnings": ins.warnings + args.warnings,
-                          **rep.as_dict()}, indent=2))
+                          "rewritten": ins.rewritten, **rep.as_dict()}, indent=2))
         return EXIT_OK
+    if ins.rewritten:
+        rec = ins.rewritten
+        cams = rec["cameras"]
+        print(f"{args.model}: rewritten by rectonnx {rec['rectonnx']} for "
+              + (f"a rig of {len(cams)} cameras" if len(cams) > 1 else "one camera")
+              + f" at {rec['input_size'][0]}x{rec['input_size'][1]}: "
+              + ", ".join(f"camera {i} sha256 {c[:12]}" for i, c in enumerate(cams))
+              + (f"; a fleet model (key {rec['fleet_key']}, {len(rec['offsets_inputs'])} "
+                 "offset inputs)" if "fleet_key" in rec else ""))
     what = f"for {cam.model} {w}x{h}" if cam is not None else \
         f"at {w}x{h} ({ins.size_source} size; offsets need a calibration)"
     print(f"{args.model}: {len(rep.layers)} Conv layers, traced {what}")

@@ -128,3 +128,12 @@ def test_rig_and_fleet_bad_input(argv, message, tmp_path, capsys):
     assert code == 2 and message in err, err
     assert len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_info_shows_a_rewritten_models_cameras(rig_files, tmp_path, capsys):
+    out = tmp_path / "rig.onnx"
+    assert run_cli(capsys, "rewrite", MODEL, *rig_files[:2], out, "--input-size", SIZE)[0] == 0
+    code, text, _ = run_cli(capsys, "info", out)
+    assert code == 0 and "for a rig of 2 cameras at 160x121: camera 0 sha256" in text
+    code, text, _ = run_cli(capsys, "info", out, "--json")
+    assert len(json.loads(text)["rewritten"]["cameras"]) == 2
