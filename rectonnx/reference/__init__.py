@@ -261,7 +261,7 @@ def rectify_module(module: nn.Module, camera: Camera | Sequence[Camera],
     rectified (pooling, ConvTranspose2d and nearest Upsample modules: see reference/ops.py),
     `crop` and `up` change the camera as in `rewrite`. A list of cameras gives a `Rig`.
     """
-    if not isinstance(camera, Camera):
+    if isinstance(camera, list | tuple):
         cams = list(camera)
         if len(cams) > 1:
             return Rig([rectify_module(module, c, input_size, settings=settings, **knobs)

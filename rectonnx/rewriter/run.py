@@ -75,9 +75,8 @@ def network_cameras(camera: Camera | Sequence[Camera], settings: Settings,
                     input_size: tuple[int, int] | None) -> list[Camera]:
     """The camera, or a rig's cameras, as the network sees them; a rig's must reach the
     network at one size."""
-    cams = [camera] if isinstance(camera, Camera) else list(camera) \
-        if isinstance(camera, Sequence) else None
-    if not cams or not all(isinstance(c, Camera) for c in cams):
+    cams = list(camera) if isinstance(camera, list | tuple) else [camera]
+    if not cams or any(isinstance(c, list | tuple | str | Path) or c is None for c in cams):
         raise RectonnxError(f"expected a Camera or a non-empty list of Cameras, got "
                             f"{type(camera).__name__}")
     cams = [settings.network_camera(c, input_size) for c in cams]

@@ -70,7 +70,7 @@ def test_a_batch_baked_into_a_resize_is_refused(fcn, woodscape):
 def test_fcn_resnet50_rig(which, fcn, woodscape):
     net, path, _ = fcn
     cams = woodscape_rig(woodscape) if which == "woodscape_rig" else load_cameras(TUMVI)
-    size = (242, 320) if which == "woodscape_rig" else (256, 256)
+    size = (242, 320)  # the export's fixed size (TUM-VI's square image resized unevenly)
     model = rewrite(str(path), cams, input_size=size)
     x = torch.rand(len(cams), 3, *size, generator=torch.Generator().manual_seed(3))
     _singles_match(path, cams, size, x.numpy(), model)
