@@ -52,9 +52,11 @@ class Inspection:
 
 
 def inspect_model(model: onnx.ModelProto | str | Path, camera: Camera | None = None,
-                  input_size: tuple[int, int] | None = None) -> Inspection:
+                  input_size: tuple[int, int] | None = None,
+                  orientation: str = "up") -> Inspection:
     """Run the pass without writing anything; with no camera, on a probe camera (the offsets
-    are then meaningless, the decisions and traced scales are those of any camera)."""
+    are then meaningless, the decisions and traced scales are those of any camera).
+    `orientation` 'auto' measures the network as rewrite does (report.orientation)."""
     proto = load_proto(model)
     if input_size is not None:
         size, source = input_size, "--input-size"
@@ -69,7 +71,7 @@ def inspect_model(model: onnx.ModelProto | str | Path, camera: Camera | None = N
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            rewrite(proto, cam, input_size=size, report=report)
+            rewrite(proto, cam, input_size=size, report=report, orientation=orientation)
         except RectonnxError as e:
             error = str(e)
     return Inspection(report, tuple(size), source, error, [str(w.message) for w in caught],

@@ -48,6 +48,9 @@ LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
 # has the two gather layouts only), measured against each other by tools/bench_ops.py
 OPS_FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 LAYOUTS = ("auto", "nchw", "nhwc")  # of the image input (auto: read from the graph)
+# "auto": measured from the network by `rewrite` (rewriter/orientation.py), which records the
+# orientation it chose, so a rewritten model's metadata never says "auto"
+ORIENTATION_CHOICES = (*ORIENTATIONS, "auto")
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -109,7 +112,7 @@ class Settings:
 
     include: str | None = None  # regular expression on layer names (`selected`)
     exclude: str | None = None
-    orientation: str = "up"  # kernel rows along the camera's up, or the image's x
+    orientation: str = "up"  # kernel rows along the camera's up, the image's x, or "auto"
     scale: float = 1.0  # rectified kernel size relative to the measured tap spacing
     ops: tuple[str, ...] = DEFAULT_OPS  # operator kinds rectified (OP_KINDS)
     min_offset: float = 0.0  # keep Convs whose largest offset is below this (px)
@@ -175,7 +178,7 @@ class Settings:
         return replace(
             self, include=_regex(self.include, "--include"),
             exclude=_regex(self.exclude, "--exclude"),
-            orientation=_choice(self.orientation, ORIENTATIONS, "orientation"),
+            orientation=_choice(self.orientation, ORIENTATION_CHOICES, "orientation"),
             scale=float(self.scale), ops=parse_ops(self.ops), min_offset=float(self.min_offset),
             crop=crop, up=up,
             pool_sampling=_choice(self.pool_sampling, POOL_SAMPLINGS, "pool_sampling"),
@@ -244,6 +247,9 @@ class Settings:
         if unknown:
             raise RectonnxError(f"{where}: unknown field(s) {unknown}; was it written by a "
                                 "newer rectonnx?")
+        if knobs.get("orientation") == "auto":  # rewrite records what it chose
+            raise RectonnxError(f"{where}: field 'orientation': 'auto' is resolved by rewrite "
+                                "and never recorded; the file was not written by rewrite")
         for k, v in knobs.items():
             try:
                 cls.build(**{k: v})

@@ -13,6 +13,22 @@ FIXTURES = ROOT / "models_fixture"
 WOODSCAPE = CALIB / "woodscape" / "front_FV.json"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def orientation_cache(tmp_path_factory):
+    """`--orientation auto` keeps its measurements in a temporary folder during the tests
+    (never the user's ~/.cache/rectonnx); tests that need an empty cache set their own."""
+    import os
+
+    path = tmp_path_factory.mktemp("orientation_cache")
+    old = os.environ.get("RECTONNX_CACHE_DIR")
+    os.environ["RECTONNX_CACHE_DIR"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("RECTONNX_CACHE_DIR", None)
+    else:
+        os.environ["RECTONNX_CACHE_DIR"] = old
+
+
 @pytest.fixture(scope="session")
 def woodscape():
     from rectonnx import load_camera

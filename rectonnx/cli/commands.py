@@ -91,6 +91,18 @@ def _layer_table(layers, offsets: bool = True) -> str:
     return _table(rows)
 
 
+def _orientation_line(o: dict | None) -> str | None:
+    """--orientation auto's measurement, one line above the per-layer table."""
+    if not o:
+        return None
+    cmp = ">=" if o["choice"] == "up" else "<"
+    angles = ", ".join(f"{a}: {v:.2f}" for a, v in o["angles"].items())
+    h, w = o["size"]
+    how = "cached" if o["cached"] else f"measured in {o['seconds']:.1f} s"
+    return (f"orientation: auto -> {o['choice']} (rotation sensitivity {o['value']:.2f} "
+            f"{cmp} {o['threshold']:g}; by angle {angles}; {how} at {w}x{h})")
+
+
 def _merge_table(merges) -> str:
     """The merges whose inputs sit apart (odd input sizes): how far, and whose place."""
     rows = [("merge", "op", "inputs apart (image px)", "(input px)", "takes the place of")]
@@ -198,6 +210,9 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
                    "total_conv": len(report.layers), "warnings": args.warnings,
                    **report.as_dict()}
         print(json.dumps(summary, indent=2))
+    line = _orientation_line(report.orientation)
+    if args.verbosity >= 1 and line:
+        print(line, file=sys.stderr)
     if args.verbosity >= 1 and report.layers:
         print(_layer_table(report.layers), file=sys.stderr)
     if args.verbosity >= 1 and report.merges:
@@ -244,7 +259,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     cam = _camera(args)[1] if args.calib else None
     with Progress(args, "tracing"):
-        ins = inspect_model(args.model, cam, args.input_size)
+        ins = inspect_model(args.model, cam, args.input_size, orientation=args.orientation)
     h, w = ins.input_size
     rep = ins.report
     if args.json:
@@ -255,6 +270,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     what = f"for {cam.model} {w}x{h}" if cam is not None else \
         f"at {w}x{h} ({ins.size_source} size; offsets need a calibration)"
     print(f"{args.model}: {len(rep.layers)} Conv layers, traced {what}")
+    line = _orientation_line(rep.orientation)
+    if line:
+        print(line)
     if rep.layers:
         print(_layer_table(rep.layers, offsets=ins.with_camera))
     if rep.merges:

@@ -19,6 +19,15 @@ from .commands import (
 )
 
 
+ORIENTATION_HELP = (
+    "kernel rows follow the camera's up direction (up, the default), the image's local x "
+    "axis (image), or auto: rectonnx runs the network on photographs turned by 90/180/270 "
+    "degrees and chooses up when its outputs change (an upright-trained network), image when "
+    "they do not (measured once per model, cached in $RECTONNX_CACHE_DIR, else "
+    "$XDG_CACHE_HOME/rectonnx or ~/.cache/rectonnx; the sensitivity and the choice are "
+    "printed and recorded)")
+
+
 class UsageError(RectonnxError):
     pass
 
@@ -185,9 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the image input's layout (default auto: channels-last when every "
                          "node reading it is a Transpose (0, 3, 1, 2), as tf2onnx / Keras / "
                          "TFLite exports have it)")
-    rw.add_argument("--orientation", choices=["up", "image"], default="up",
-                    help="kernel rows follow the camera's up direction (default) or the "
-                         "image's local x axis")
+    rw.add_argument("--orientation", choices=["up", "image", "auto"], default="up",
+                    help=ORIENTATION_HELP)
     rw.add_argument("--ops", type=_ops, default=None, metavar="KINDS",
                     help="operator kinds to rectify, comma-separated from conv, pool, "
                          "convtranspose, resize, or 'all' (default: "
@@ -233,6 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("model", help="ONNX model")
     inf.add_argument("calib", nargs="?", help="calibration file (optional)")
     camera_opts(inf)
+    inf.add_argument("--orientation", choices=["up", "image", "auto"], default="up",
+                     help=ORIENTATION_HELP)
     inf.add_argument("--json", action="store_true", help="print the table as JSON on stdout")
     common(inf)
     inf.set_defaults(func=cmd_info)

@@ -240,6 +240,10 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
     `crop` and `up` change the camera as in `rewrite`.
     """
     settings = Settings.build(settings, **knobs)
+    if settings.orientation == "auto":  # measured on the ONNX model, which is not here
+        raise RectonnxError("rectify_module: orientation 'auto' is measured by rewrite on the "
+                            "ONNX model; pass the orientation it chose (report.settings"
+                            "['orientation'], or the rewritten model's rectonnx.settings)")
     ops = settings.ops
     camera = settings.network_camera(camera, input_size)
     h, w = camera.height, camera.width

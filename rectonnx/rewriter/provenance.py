@@ -17,6 +17,7 @@ from ..version import __version__
 
 SETTINGS_KEY = "rectonnx.settings"
 CALIBRATION_KEY = "rectonnx.calibration_sha256"
+ORIENTATION_KEY = "rectonnx.orientation_auto"  # the measurement behind --orientation auto
 
 
 def calibration_hash(camera: Camera) -> str:
@@ -26,15 +27,19 @@ def calibration_hash(camera: Camera) -> str:
 
 
 def record(model: ir.Model, settings: Settings, camera: Camera, converted_layers: int,
-           converted_ops: int) -> str:
+           converted_ops: int, orientation: dict | None = None) -> str:
     """Write the provenance entries into `model`'s metadata; returns the settings JSON.
-    `camera` is the camera as the network sees it (cropped and resized)."""
+    `camera` is the camera as the network sees it (cropped and resized); `orientation`, the
+    measurement that chose the orientation under --orientation auto (the settings record
+    the choice)."""
     text = settings.to_metadata((camera.height, camera.width), camera.model)
     model.metadata_props["rectonnx.version"] = __version__
     model.metadata_props[CALIBRATION_KEY] = calibration_hash(camera)
     model.metadata_props[SETTINGS_KEY] = text
     model.metadata_props["rectonnx.converted_layers"] = str(converted_layers)
     model.metadata_props["rectonnx.converted_ops"] = str(converted_ops)
+    if orientation is not None:
+        model.metadata_props[ORIENTATION_KEY] = json.dumps(orientation, sort_keys=True)
     return text
 
 

@@ -63,6 +63,9 @@ class Report:
     settings: dict = field(default_factory=dict)
     ops: list[OpReport] = field(default_factory=list)  # pooling / ConvTranspose / Resize
     merges: list[MergeReport] = field(default_factory=list)  # misaligned merges only
+    # --orientation auto: the measured rotation sensitivity and the choice (orientation.py);
+    # None when the orientation was given
+    orientation: dict | None = None
 
     @property
     def converted(self) -> list[LayerReport]:
@@ -71,4 +74,4 @@ class Report:
     def as_dict(self) -> dict:
         return {"settings": self.settings, "layers": [asdict(r) for r in self.layers],
                 "ops": [asdict(r) for r in self.ops],
-                "merges": [asdict(r) for r in self.merges]}
+                "merges": [asdict(r) for r in self.merges], "orientation": self.orientation}

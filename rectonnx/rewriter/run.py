@@ -33,6 +33,7 @@ from ..settings import Settings
 from . import provenance
 from .decide import Plan, decide, kind_of
 from .lower import Context, conv_entry, explicit_dilated_same, lower_conv, lower_op, op_entry
+from .orientation import measure as measure_orientation
 from .report import MergeReport, Report
 
 
@@ -63,7 +64,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     `settings.Settings`, given as a `settings` object and/or keywords: `include` / `exclude`
     (regular expressions searched in each node's name and, for dynamo exports, in the torch
     module path the exporter recorded, so 'backbone' selects the same layers in either
-    export as in the torch reference), `orientation` ('up' or 'image'), `scale`, `ops`
+    export as in the torch reference), `orientation` ('up', 'image', or 'auto': measured
+    on the network, rewriter/orientation.py, the result in `report.orientation`), `scale`, `ops`
     (operator kinds, default settings.DEFAULT_OPS), `min_offset`, `depthwise`, `crop`
     (X, Y, W, H of the calibrated image the network sees), `up`, and the forms of the other
     operators. Pass a `Report` to receive the per-layer summary.
@@ -74,8 +76,12 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     Transpose, ...), is left as it is with a warning (decide.py has the whole ladder).
     """
     settings = Settings.build(settings, **knobs)
-    camera = settings.network_camera(camera, input_size)
     report = report if report is not None else Report()
+    if settings.orientation == "auto":  # measured on the network, before any offset
+        sensitivity = measure_orientation(model, layout=settings.layout)
+        settings = Settings.build(settings, orientation=sensitivity.choice)
+        report.orientation = {"requested": "auto", **sensitivity.as_dict()}
+    camera = settings.network_camera(camera, input_size)
     prep = prepare(model, camera.height, camera.width, layout=settings.layout)
     irm, shapes = prep.model, prep.shapes
     if provenance.is_rewritten(irm):
@@ -122,5 +128,5 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
     report.settings = {**settings.as_dict(), "input_size": [camera.width, camera.height],
                        "camera_model": camera.model}
     provenance.record(irm, settings, camera, len(report.converted),
-                      sum(r.converted for r in report.ops))
+                      sum(r.converted for r in report.ops), report.orientation)
     return ir.to_proto(irm)
