@@ -18,7 +18,6 @@ from .commands import (
     cmd_show,
 )
 
-
 ORIENTATION_HELP = (
     "kernel rows follow the camera's up direction (up, the default), the image's local x "
     "axis (image), or auto: rectonnx runs the network on photographs turned by 90/180/270 "

@@ -6,11 +6,11 @@ to keep the world's up ('up'); a rotation-robust one (a text detector that finds
 floor) is served better by kernels that follow the image ('image'), which have no pole where
 'up' turns a full circle (issue 19). The measurement:
 
-- six photographs shipped with the package (rectonnx/data/photographs.npz, 192x192, from
-  scikit-image's data set: astronaut and rocket public domain (NASA, SpaceX), chelsea,
-  coffee and camera CC0, text public domain), resized to the measurement size and
-  ImageNet-normalised (one operating point for every network; the ratio below does not
-  depend much on it);
+- seven photographs shipped with the package (rectonnx/data/photographs.npz, 192x192, from
+  scikit-image's data set: astronaut and rocket public domain (NASA, SpaceX), camera,
+  chelsea and coffee CC0, text public domain, page (printed text) BSD-3-Clause; see
+  docs/orientation.md), resized to the measurement size and ImageNet-normalised (one
+  operating point for every network);
 - each run as it is and turned by 90, 180 and 270 degrees (exact: np.rot90, no resampling);
   each output turned back the same way (the last two spatial axes of an image-like output;
   a vector output is compared as it is);
@@ -21,8 +21,7 @@ floor) is served better by kernels that follow the image ('image'), which have n
 - the choice: 'up' when the mean over the three angles is at least THRESHOLD, else 'image';
 - a finer sweep (SWEEP degrees, bilinear resampling of input and output, compared inside the
   inscribed disc) is measured and reported, not used for the choice: resampling itself
-  changes the input, which puts a floor under it (a rotation-invariant toy reads about
-  0.1-0.2 there, see tests/rewriter/test_orientation.py).
+  changes the input, which puts a small floor under it (0.02-0.03 measured, docs).
 
 A dynamic spatial size is measured at SIDE x SIDE; a fixed square size at that size; a fixed
 non-square size can only be turned by 180 degrees exactly, which is then the only angle
@@ -50,9 +49,9 @@ PHOTOS = Path(__file__).resolve().parents[1] / "data" / "photographs.npz"
 SIDE = 256  # the measurement's input side for a model of dynamic size
 ANGLES = (90, 180, 270)  # exact turns: the choice is made from these
 SWEEP = (15, 30, 45)  # resampled turns: reported only
-# 'up' at or above this mean sensitivity. Measured (docs/orientation.md): the upright-trained
-# glyph model 0.67, PP-OCRv4's detector 0.04, a rotation-invariant toy 0.0; random-weight
-# FCN-ResNet50 0.09
+# 'up' at or above this mean sensitivity. Measured (docs/orientation.md): pooled or
+# rotation-invariant networks 0.00-0.07 (the toy, random resnet18 / mobilenet_v3 logits,
+# tiny_fcn), dense ones 0.46-0.60 (random FCN-ResNet50, PP-OCRv4's detector, the glyph model)
 THRESHOLD = 0.3
 MARGIN = 0.125  # of the side: the border band left out of spatial comparisons
 METHOD = 1  # bump when the measurement changes: old cache entries are then not read
@@ -177,10 +176,11 @@ def _inner(h: int, w: int, disc: bool) -> np.ndarray:
 class _Runner:
     """The model in onnxruntime, fed (H, W, 3) images in [0, 1] one at a time."""
 
-    def __init__(self, data: bytes, where: str, layout: str):
+    def __init__(self, data: bytes, where: str, layout: str, path: Path | None = None):
         import onnxruntime as ort
 
-        irm = load_model(onnx.load_from_string(data))
+        # from the file when there is one: its external data sits beside it
+        irm = load_model(path if path is not None else onnx.load_from_string(data))
         image = image_input(irm)
         self.layout = image_layout(irm, layout)
         inits = set(irm.graph.initializers)
@@ -216,7 +216,8 @@ class _Runner:
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(str(path) if path is not None else data, opts,
+                                                providers=["CPUExecutionProvider"])
         except Exception as e:  # onnxruntime raises its own exception types
             raise RectonnxError(f"{where}: onnxruntime cannot load the model for "
                                 f"--orientation auto ({e})") from e
@@ -257,10 +258,12 @@ def _ref(refs: dict, base: list, k: int, i: int) -> np.ndarray:
     return refs[k][i] if refs[k][i] is not None else base[i][k].astype(np.float64)
 
 
-def measure_uncached(data: bytes, where: str = "model", layout: str = "auto") -> Sensitivity:
-    """Measure the rotation sensitivity of the model whose bytes are `data` (no cache)."""
+def measure_uncached(data: bytes, where: str = "model", layout: str = "auto",
+                     path: Path | None = None) -> Sensitivity:
+    """Measure the rotation sensitivity of the model whose bytes are `data` (read from
+    `path` when given: no cache)."""
     t0 = time.perf_counter()
-    run = _Runner(data, where, layout)
+    run = _Runner(data, where, layout, path)
     h, w = run.size
     photos = _resize(photographs(), h, w)
     square = h == w
@@ -321,10 +324,10 @@ def measure(model: onnx.ModelProto | ir.Model | str | Path, layout: str = "auto"
     """The model's rotation sensitivity, from the cache when it was measured before."""
     data, where = _model_bytes(model)
     key = model_key(data, layout)
-    path = cache_dir() / f"orientation-{key}.json"
-    if cache and path.is_file():
+    entry = cache_dir() / f"orientation-{key}.json"
+    if cache and entry.is_file():
         try:
-            doc = json.loads(path.read_text())
+            doc = json.loads(entry.read_text())
             order = [str(a) for a in (*ANGLES, *SWEEP)]
             doc["angles"] = {a: float(doc["angles"][a]) for a in order if a in doc["angles"]}
             doc["size"] = tuple(int(v) for v in doc["size"])
@@ -332,13 +335,14 @@ def measure(model: onnx.ModelProto | ir.Model | str | Path, layout: str = "auto"
             return Sensitivity(**doc)
         except (OSError, ValueError, TypeError, KeyError, AttributeError):
             pass  # a damaged entry is measured again and replaced
-    result = measure_uncached(data, where, layout)
+    path = None if isinstance(model, onnx.ModelProto | ir.Model) else Path(model)
+    result = measure_uncached(data, where, layout, path)
     if cache:
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            entry.parent.mkdir(parents=True, exist_ok=True)
+            tmp = entry.with_suffix(f".tmp{os.getpid()}")
             tmp.write_text(json.dumps(result.as_dict()))
-            os.replace(tmp, path)
+            os.replace(tmp, entry)
         except OSError:
             pass  # an unwritable cache costs a measurement next time, nothing else
     return result

@@ -186,3 +186,13 @@ def test_the_photographs_ship_with_the_package():
     p = ori.photographs()
     assert p.shape == (7, 192, 192, 3) and p.dtype == np.float32
     assert 0 <= p.min() and p.max() <= 1 and p.std() > 0.1
+
+
+def test_a_model_file_with_external_data_is_measured_from_its_folder(tmp_path, empty_cache):
+    """Weights in a file beside the model: onnxruntime reads the model from its path."""
+    path = tmp_path / "toy.onnx"
+    onnx.save(rotation_invariant_fcn(), str(path), save_as_external_data=True,
+              all_tensors_to_one_file=True, location="toy.bin", size_threshold=0)
+    assert (tmp_path / "toy.bin").is_file()
+    s = ori.measure(path)
+    assert s.choice == "image" and s.value < 1e-6
