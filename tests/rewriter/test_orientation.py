@@ -196,3 +196,12 @@ def test_a_model_file_with_external_data_is_measured_from_its_folder(tmp_path, e
     assert (tmp_path / "toy.bin").is_file()
     s = ori.measure(path)
     assert s.choice == "image" and s.value < 1e-6
+
+
+def test_a_channels_last_model_is_fed_and_compared_channels_last(empty_cache):
+    """NHWC in and out (as tf2onnx writes): the same zero for the equivariant toy, the
+    turns applied to the spatial axes, not the channels."""
+    from tests.support.toys import channels_last
+
+    s = ori.measure(channels_last(rotation_invariant_fcn()))
+    assert s.choice == "image" and s.value < 1e-6 and s.size == (ori.SIDE, ori.SIDE)

@@ -50,3 +50,25 @@ def rotation_invariant_fcn(seed: int = 0, channels: int = 3) -> onnx.ModelProto:
     model.ir_version = 9
     onnx.checker.check_model(model)
     return model
+
+
+def channels_last(model: onnx.ModelProto) -> onnx.ModelProto:
+    """`model` (NCHW image in, NCHW map out) as a channels-last export has it: an NHWC input
+    that a Transpose (0, 3, 1, 2) makes NCHW, an NHWC output."""
+    g = model.graph
+    image, out = g.input[0], g.output[0]
+    for n in g.node:
+        n.input[:] = ["image_nchw" if i == image.name else i for i in n.input]
+        n.output[:] = ["out_nchw" if o == out.name else o for o in n.output]
+    g.node.insert(0, helper.make_node("Transpose", [image.name], ["image_nchw"],
+                                      name="to_nchw", perm=[0, 3, 1, 2]))
+    g.node.append(helper.make_node("Transpose", ["out_nchw"], [out.name], name="to_nhwc",
+                                   perm=[0, 2, 3, 1]))
+    for v in (image, out):
+        dims = v.type.tensor_type.shape.dim
+        c = onnx.TensorShapeProto.Dimension()
+        c.CopyFrom(dims[1])
+        del dims[1]
+        dims.append(c)
+    onnx.checker.check_model(model)
+    return model
