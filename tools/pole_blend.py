@@ -1,0 +1,112 @@
+"""Experiment (issue 19, second item): a smooth hand-over from 'up' to 'image' kernel
+orientation near the up/down poles, where 'up' turns a full circle. Not in the package: the
+blend is patched into rectonnx.geometry.kernels._basis for the run, and judged with the glyph
+classifier on the accuracy benchmark's glyph world (glyph-pixel accuracy and mIoU within 20
+and 40 degrees of a pole, and over the whole image).
+
+    PYTHONPATH=. python tools/pole_blend.py --cameras woodscape,ocam_homing --seeds 2
+
+Weight w = smoothstep(angle to the pole / margin): 0 at the pole (image orientation), 1 from
+the margin on ('up'); the kernel's y axis is the image one turned by w times the signed angle
+to the 'up' one. A field that winds once around the pole cannot be blended continuously into
+one that does not: the hand-over has a seam (a jump of 2 pi w) on the half-line where the two
+axes are opposite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import rectonnx  # noqa: E402
+from rectonnx.geometry import kernels as K  # noqa: E402
+from tools.accuracy import methods as M  # noqa: E402
+from tools.accuracy import metrics, models, worlds  # noqa: E402
+from tools.accuracy import render as R  # noqa: E402
+from tools.accuracy.experiments import SUPERSAMPLE  # noqa: E402
+from tools.accuracy.run import CALIB, CAMERAS, fit  # noqa: E402
+from tools.accuracy.train_glyphs import glyph_input  # noqa: E402
+
+_ORIGINAL = K._basis
+
+
+def blended_basis(margin_deg: float):
+    def basis(camera, uv, c, orientation, step):
+        ex_u, ey_u, ok_u = _ORIGINAL(camera, uv, c, orientation, step)
+        if orientation != "up" or margin_deg <= 0:
+            return ex_u, ey_u, ok_u
+        ex_i, ey_i, ok_i = _ORIGINAL(camera, uv, c, "image", step)
+        beta = np.degrees(np.arccos(np.clip(np.abs(np.sum(c * camera.up, -1)), 0, 1)))
+        t = np.clip(beta / margin_deg, 0, 1)
+        w = t * t * (3 - 2 * t)
+        psi = np.arctan2(np.sum(c * np.cross(ey_i, ey_u), -1), np.sum(ey_i * ey_u, -1))
+        a = (w * psi)[..., None]
+        ey = np.cos(a) * ey_i + np.sin(a) * np.cross(c, ey_i)
+        hand, _ = K._handedness(camera, step)
+        ex = hand * np.cross(ey, c)
+        near = (beta < margin_deg)[..., None]
+        return (np.where(near, ex, ex_u), np.where(near, ey, ey_u),
+                np.where(beta < margin_deg, ok_u & ok_i, ok_u))
+    return basis
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cameras", default="woodscape,ocam_homing")
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--margins", default="20,40")
+    args = ap.parse_args()
+    margins = [float(m) for m in args.margins.split(",")]
+    path = str(models.GLYPH_MODEL)
+    n = len(worlds.CLASSES)
+    for key in args.cameras.split(","):
+        _, file, index = CAMERAS[key]
+        cam = fit(rectonnx.load_camera(CALIB / file, camera=index))
+        size = (cam.height, cam.width)
+        rays, _ = cam.unproject(cam.pixel_grid())
+        beta = np.degrees(np.arccos(np.clip(np.abs(rays @ cam.up), 0, 1)))
+        regions = {"<20": beta < 20, "<40": beta < 40, "all": np.isfinite(beta)}
+        meths = {"up": ("up", 0.0), "image": ("image", 0.0),
+                 **{f"up+blend{m:g}": ("up", m) for m in margins}}
+        nets = {}
+        for name, (orient, m) in meths.items():
+            K._basis = blended_basis(m)
+            try:
+                nets[name] = M.Direct(name, M.Net(rectonnx.rewrite(
+                    path, cam, input_size=size, orientation=orient)), glyph_input)
+            finally:
+                K._basis = _ORIGINAL
+        nets["distorted"] = M.Direct("distorted", M.Net(path), glyph_input)
+        conf = {name: {r: 0 for r in regions} for name in nets}
+        t0 = time.perf_counter()
+        for seed in range(args.seeds):
+            world = worlds.make_world(seed, cam, worlds.GLYPHS)
+            fish = R.render(world, cam, SUPERSAMPLE)
+            for name, net in nets.items():
+                lab = net.predict(fish.image).out["out"].argmax(0)
+                for r, mask in regions.items():
+                    conf[name][r] = conf[name][r] + metrics.confusion(lab, fish.labels, mask, n)
+        print(f"{key} {cam.width}x{cam.height}, {args.seeds} seeds, pixels within 20/40 deg of "
+              f"a pole {regions['<20'].mean():.3f}/{regions['<40'].mean():.3f} "
+              f"({time.perf_counter() - t0:.0f} s)")
+        print("method | " + " | ".join(f"glyph acc {r} | mIoU {r}" for r in regions))
+        for name in nets:
+            cells = []
+            for r in regions:
+                c = conf[name][r]
+                fg = c[1:].sum()
+                cells += [f"{np.trace(c[1:, 1:]) / max(fg, 1):.3f}",
+                          f"{metrics.seg_scores(c)['miou']:.3f}"]
+            print(f"{name} | " + " | ".join(cells), flush=True)
+
+
+if __name__ == "__main__":
+    main()
