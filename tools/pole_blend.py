@@ -5,6 +5,13 @@ classifier on the accuracy benchmark's glyph world (glyph-pixel accuracy and mIo
 and 40 degrees of a pole, and over the whole image).
 
     PYTHONPATH=. python tools/pole_blend.py --cameras woodscape,ocam_homing --seeds 2
+    PYTHONPATH=. python tools/pole_blend.py --floor 30     # glyphs below 30 deg as markings
+
+--floor DEG: the glyphs seen more than DEG below the horizon are laid as road markings: their
+up is the camera's forward direction made horizontal (a fixed world direction) instead of the
+projection of the world's up on their tangent plane. Orientation only: the sprites stay on
+their tangent planes (the renderer has no foreshortened planes), so this is not yet the
+horizontal-surface world issue 19 asks for.
 
 Weight w = smoothstep(angle to the pole / margin): 0 at the pole (image orientation), 1 from
 the margin on ('up'); the kernel's y axis is the image one turned by w times the signed angle
@@ -18,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -58,11 +66,20 @@ def blended_basis(margin_deg: float):
     return basis
 
 
+def _marking(sprite, up: np.ndarray, fwd: np.ndarray, floor_deg: float):
+    """The sprite as a road marking (its up along `fwd`) when it lies below `floor_deg`."""
+    if np.degrees(np.arcsin(np.clip(-(sprite.centre @ up), -1, 1))) <= floor_deg:
+        return sprite
+    ex, ey = R.upright_axes(sprite.centre, fwd)
+    return replace(sprite, ex=ex, ey=ey)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cameras", default="woodscape,ocam_homing")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--margins", default="20,40")
+    ap.add_argument("--floor", type=float, default=None, metavar="DEG")
     args = ap.parse_args()
     margins = [float(m) for m in args.margins.split(",")]
     path = str(models.GLYPH_MODEL)
@@ -74,6 +91,11 @@ def main() -> None:
         rays, _ = cam.unproject(cam.pixel_grid())
         beta = np.degrees(np.arccos(np.clip(np.abs(rays @ cam.up), 0, 1)))
         regions = {"<20": beta < 20, "<40": beta < 40, "all": np.isfinite(beta)}
+        fwd = np.array([0.0, 0.0, 1.0]) - cam.up[2] * cam.up  # optical axis made horizontal
+        fwd /= np.linalg.norm(fwd)
+        if args.floor is not None:
+            below = np.degrees(np.arcsin(np.clip(-(rays @ cam.up), -1, 1)))
+            regions = {f"floor >{args.floor:g}": below > args.floor, **regions}
         meths = {"up": ("up", 0.0), "image": ("image", 0.0),
                  **{f"up+blend{m:g}": ("up", m) for m in margins}}
         nets = {}
@@ -89,6 +111,9 @@ def main() -> None:
         t0 = time.perf_counter()
         for seed in range(args.seeds):
             world = worlds.make_world(seed, cam, worlds.GLYPHS)
+            if args.floor is not None:
+                world = replace(world, sprites=[_marking(sp, cam.up, fwd, args.floor)
+                                                for sp in world.sprites])
             fish = R.render(world, cam, SUPERSAMPLE)
             for name, net in nets.items():
                 lab = net.predict(fish.image).out["out"].argmax(0)
