@@ -30,7 +30,10 @@ def glyph_sensitivity():
 
 @pytest.fixture
 def empty_cache(tmp_path, monkeypatch):
+    """An empty cache, and the toys measured at 64x64 (they are equivariant at any even
+    size; the glyph model is measured with the shipped settings)."""
     monkeypatch.setenv(ori.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setattr(ori, "SIDE", 64)
     return tmp_path / "cache"
 
 
