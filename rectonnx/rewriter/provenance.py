@@ -17,6 +17,7 @@ from ..version import __version__
 
 SETTINGS_KEY = "rectonnx.settings"
 CALIBRATION_KEY = "rectonnx.calibration_sha256"
+ORIENTATION_KEY = "rectonnx.orientation_auto"  # the measurement behind --orientation auto
 
 
 def calibration_hash(camera: Camera) -> str:
@@ -34,10 +35,12 @@ def rig_hash(cameras: list[Camera]) -> str:
 
 
 def record(model: ir.Model, settings: Settings, cameras: list[Camera], converted_layers: int,
-           converted_ops: int) -> str:
+           converted_ops: int, orientation: dict | None = None) -> str:
     """Write the provenance entries into `model`'s metadata; returns the settings JSON.
     `cameras` are the cameras as the network sees them (cropped and resized): one, or a
-    rig's in batch order (each hash recorded, and their count)."""
+    rig's in batch order (each hash recorded, and their count); `orientation`, the
+    measurement that chose the orientation under --orientation auto (the settings record
+    the choice)."""
     camera = cameras[0]
     text = settings.to_metadata((camera.height, camera.width), camera.model)
     model.metadata_props["rectonnx.version"] = __version__
@@ -47,6 +50,8 @@ def record(model: ir.Model, settings: Settings, cameras: list[Camera], converted
     model.metadata_props[SETTINGS_KEY] = text
     model.metadata_props["rectonnx.converted_layers"] = str(converted_layers)
     model.metadata_props["rectonnx.converted_ops"] = str(converted_ops)
+    if orientation is not None:
+        model.metadata_props[ORIENTATION_KEY] = json.dumps(orientation, sort_keys=True)
     return text
 
 

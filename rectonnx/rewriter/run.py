@@ -49,6 +49,7 @@ from .lower import (
     lower_op,
     op_entry,
 )
+from .orientation import measure as measure_orientation
 from .report import MergeReport, Report
 
 FLEET_KEY = "rectonnx.fleet"
@@ -152,7 +153,8 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera | Sequence[Camer
     `settings.Settings`, given as a `settings` object and/or keywords: `include` / `exclude`
     (regular expressions searched in each node's name and, for dynamo exports, in the torch
     module path the exporter recorded, so 'backbone' selects the same layers in either
-    export as in the torch reference), `orientation` ('up' or 'image'), `scale`, `ops`
+    export as in the torch reference), `orientation` ('up', 'image', or 'auto': measured
+    on the network, rewriter/orientation.py, the result in `report.orientation`), `scale`, `ops`
     (operator kinds, default settings.DEFAULT_OPS), `min_offset`, `depthwise`, `crop`
     (X, Y, W, H of the calibrated image the network sees), `up`, and the forms of the other
     operators. Pass a `Report` to receive the per-layer summary.
@@ -163,9 +165,13 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera | Sequence[Camer
     Transpose, ...), is left as it is with a warning (decide.py has the whole ladder).
     """
     settings = Settings.build(settings, **knobs)
+    report = report if report is not None else Report()
+    if settings.orientation == "auto":  # measured on the network, before any offset
+        sensitivity = measure_orientation(model, layout=settings.layout)
+        settings = Settings.build(settings, orientation=sensitivity.choice)
+        report.orientation = {"requested": "auto", **sensitivity.as_dict()}
     cameras = network_cameras(camera, settings, input_size)
     camera = cameras[0]
-    report = report if report is not None else Report()
     prep = prepare(model, camera.height, camera.width, layout=settings.layout)
     irm, shapes = prep.model, prep.shapes
     if provenance.is_rewritten(irm):
@@ -216,7 +222,7 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera | Sequence[Camer
     if len(cameras) > 1:
         report.settings["cameras"] = [c.model for c in cameras]
     text = provenance.record(irm, settings, cameras, len(report.converted),
-                             sum(r.converted for r in report.ops))
+                             sum(r.converted for r in report.ops), report.orientation)
     if settings.offsets_input:
         if not ctx.fleet:
             raise RectonnxError("--offsets-input: no Conv was rectified, so the model has no "
