@@ -61,7 +61,8 @@ def run_ort(model, feeds: dict) -> list[np.ndarray]:
     return sess.run(None, feeds)
 
 
-FOLDERS = ("cameras", "geometry", "graph", "rewriter", "reference", "verify", "cli", "tools")
+FOLDERS = ("cameras", "geometry", "graph", "rewriter", "reference", "verify", "runtimes", "cli",
+           "tools")
 LAYOUT = "test_layout.py"
 
 

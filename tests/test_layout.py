@@ -1,6 +1,6 @@
 """The package's import structure: layers import one way (cameras -> geometry -> settings ->
-graph -> rewriter -> verify / inspection -> cli), the geometry never loads onnx, onnx-ir or
-torch, the pass never loads torch, the torch reference reaches the geometry without the
+graph -> rewriter -> runtimes / verify / inspection -> cli), the geometry never loads onnx,
+onnx-ir or torch, the pass never loads torch, the torch reference reaches the geometry without the
 ONNX pass, and no module imports the package root (which would load the whole API).
 
 Checked twice: statically (every import statement, function-level ones included) and by
@@ -21,12 +21,12 @@ PKG = ROOT / "rectonnx"
 
 # rank of each top-level part of the package: a module may import ranks <= its own
 RANK = {"errors": 0, "version": 0, "paths": 0, "cameras": 1, "geometry": 2, "offsets": 2,
-        "boxes": 2, "settings": 3, "graph": 4, "files": 4, "rewriter": 5, "verify": 6,
-        "inspection": 6, "cli": 7, "__main__": 8}
+        "boxes": 2, "settings": 3, "graph": 4, "files": 4, "rewriter": 5, "runtimes": 6,
+        "verify": 6, "inspection": 6, "cli": 7, "__main__": 8}
 REFERENCE_MAY_IMPORT = {"errors", "version", "paths", "cameras", "geometry", "settings",
                         "reference"}
 PASS = ("cameras", "geometry", "settings", "graph", "rewriter")
-HEAVY = {**{p: ("torch", "torchvision") for p in PASS},
+HEAVY = {**{p: ("torch", "torchvision") for p in (*PASS, "runtimes")},
          "geometry": ("onnx", "onnx_ir", "onnxruntime", "torch", "torchvision")}
 
 

@@ -219,7 +219,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     raw, _ = _camera(args)
     with Progress(args, "checking") as prog:
         res = check(args.model, raw, args.rewritten, seed=args.seed, tolerance=args.tolerance,
-                    use_torch=not args.no_torch, progress=prog.set, **_crop_up(args))
+                    use_torch=not args.no_torch, progress=prog.set, runtime=args.runtime,
+                    **_crop_up(args))
     if args.json:
         print(json.dumps(res.as_dict(), indent=2))
     if args.verbosity >= 1:
@@ -317,6 +318,46 @@ def cmd_show(args: argparse.Namespace) -> int:
                f"{fig.layer_scale:g} px apart; regular in cyan, rectified in red; largest "
                f"offset {fig.max_offset:.2f} feature px at ({fig.max_at[0]:.0f}, "
                f"{fig.max_at[1]:.0f})")
+    return EXIT_OK
+
+
+class Bar:
+    """A progress bar on stderr for `bench` (a terminal only, as every progress line)."""
+
+    def __init__(self, args: argparse.Namespace, width: int = 24):
+        self.on = getattr(args, "verbosity", 1) >= 1 and sys.stderr.isatty()
+        self.width, self.shown = width, False
+
+    def __call__(self, done: int, total: int, stage: str) -> None:
+        if not self.on:
+            return
+        n = self.width * done // max(total, 1)
+        sys.stderr.write(f"\r\033[Krectonnx: bench [{'#' * n}{'.' * (self.width - n)}] "
+                         f"{done}/{total} {stage}")
+        sys.stderr.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from ..runtimes.bench import bench, bench_table
+
+    bar = Bar(args)
+    try:
+        res = bench(args.original, args.rewritten, runtime=args.runtime, threads=args.threads,
+                    runs=args.runs, warmup=args.warmup, input_size=args.input_size,
+                    memory=not args.no_memory, profile=not args.no_profile, progress=bar)
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(res.as_dict(), indent=2))
+        _log(args, bench_table(res))
+    else:
+        print(bench_table(res))
     return EXIT_OK
 
 

@@ -11,6 +11,7 @@ from ..errors import RectonnxError
 from ..version import __version__
 from .commands import (
     EXIT_BAD_INPUT,
+    cmd_bench,
     cmd_calib_convert,
     cmd_check,
     cmd_info,
@@ -127,6 +128,21 @@ def _ops(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(e)) from e
 
 
+def _count(least: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got '{text}'") from e
+        if v < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {v}")
+        return v
+    return parse
+
+
+RUNTIMES = ("onnxruntime", "openvino")  # rectonnx.runtimes.RUNTIMES (not imported: start-up)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="rectonnx",
@@ -222,6 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "value (default 1e-4)")
     ck.add_argument("--no-torch", action="store_true",
                     help="skip the torchvision reference even if torch is installed")
+    ck.add_argument("--runtime", choices=RUNTIMES, default="onnxruntime",
+                    help="run the end-to-end and per-layer checks in this runtime (default "
+                         "onnxruntime; openvino needs the [openvino] extra and also compares "
+                         "its output with onnxruntime's)")
     ck.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     common(ck)
     ck.set_defaults(func=cmd_check, input_size=None)
@@ -263,6 +283,33 @@ def build_parser() -> argparse.ArgumentParser:
     camera_opts(sh, size=False)
     common(sh)
     sh.set_defaults(func=cmd_show, input_size=None)
+
+    bn = sub.add_parser("bench", help="time a rewritten model against its original",
+                        description="Run ORIGINAL and REWRITTEN interleaved in one runtime on "
+                                    "the same random input: medians, spread and their ratio, "
+                                    "peak memory of each (a child process each), time by op "
+                                    "type (the runtime's profiler), and the CPU it ran on.")
+    bn.add_argument("original", help="original ONNX model")
+    bn.add_argument("rewritten", help="rewritten ONNX model (any model with the same inputs)")
+    bn.add_argument("--runtime", choices=RUNTIMES, default="onnxruntime",
+                    help="where to run them (default onnxruntime; openvino needs the "
+                         "[openvino] extra)")
+    bn.add_argument("--threads", type=_count(1), metavar="N",
+                    help="threads per session (default: the runtime's own choice)")
+    bn.add_argument("--runs", type=_count(1), default=10, metavar="N",
+                    help="timed runs of each model (default 10)")
+    bn.add_argument("--warmup", type=_count(0), default=2, metavar="N",
+                    help="untimed runs of each model first (default 2)")
+    bn.add_argument("--input-size", type=_size, metavar="WxH",
+                    help="input size where the models' height and width are dynamic")
+    bn.add_argument("--no-memory", action="store_true",
+                    help="skip the peak-memory measurement (two child processes)")
+    bn.add_argument("--no-profile", action="store_true",
+                    help="skip the time by op type (two profiled sessions)")
+    bn.add_argument("--json", action="store_true",
+                    help="print the results as JSON on stdout (the table goes to stderr)")
+    common(bn)
+    bn.set_defaults(func=cmd_bench)
 
     cal = sub.add_parser("calib", help="calibration utilities",
                          description="Calibration utilities.")

@@ -6,17 +6,19 @@ Given the original model, the calibration and the rewritten model, five checks:
    at the recorded input size) and settings;
 2. reproduction: rewriting the original again with those settings gives the same model
    (byte for byte, else the same offset tensors);
-3. end to end: original and rewritten models run in onnxruntime on the same seeded random
-   input; the outputs must be finite and of equal shapes, and how much the rewrite changed
-   them is reported (random input exaggerates the change compared to real images);
-4. per layer: every DeformConv's output in onnxruntime is compared with an independent
-   execution of the same operation on the same input tensor, captured from the onnxruntime
-   run: `deform_conv` below (numpy, float64) always, and torchvision's deform_conv2d where
+3. end to end: original and rewritten models run in onnxruntime (or OpenVINO, `runtime`:
+   then the rewritten model's outputs are also compared with onnxruntime's) on the same
+   seeded random input; the outputs must be finite and of equal shapes, and how much the
+   rewrite changed them is reported (random input exaggerates the change compared to real
+   images);
+4. per layer: every DeformConv's output in that runtime is compared with an independent
+   execution of the same operation on the same input tensor, captured from the same run:
+   `deform_conv` below (numpy, float64) always, and torchvision's deform_conv2d where
    torch is installed. The torch reference of the whole network (`reference.py`) needs the
    torch module, which cannot be rebuilt from ONNX alone, so it is not used here.
 
 5. geometry: for a seeded sample of output locations of every DeformConv, the image pixels
-   its taps read (its offsets as onnxruntime computed them, through the traced place of its
+   its taps read (its offsets as the runtime computed them, through the traced place of its
    input in the image) form the regular tangent-plane grid the method promises, checked with
    the camera alone (verify/geometry.py, none of the pass's kernel maths).
 
@@ -45,6 +47,7 @@ from ..graph.nodes import window
 from ..graph.prepare import image_input_proto, image_layout, load_proto, prepare
 from ..graph.trace import trace
 from ..rewriter import Report, provenance, rewrite
+from ..runtimes import open_session, runtime_version
 from ..settings import Settings
 from .deform_conv import deform_conv, torch_deform_conv
 from .geometry import PARTS, tap_grid
@@ -87,13 +90,8 @@ class CheckResult:
                 "items": [asdict(i) for i in self.items]}
 
 
-def _ort_session(model: onnx.ModelProto):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.log_severity_level = 3
-    return ort.InferenceSession(model.SerializeToString(), opts,
-                                providers=["CPUExecutionProvider"])
+def _session(model: onnx.ModelProto, runtime: str = "onnxruntime"):
+    return open_session(model, runtime)
 
 
 def _attrs(node: onnx.NodeProto) -> dict:
@@ -157,10 +155,13 @@ def _nested_deform_convs(graph: onnx.GraphProto, inside: bool = False) -> list[s
 
 
 def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
-                size: tuple[int, int], seed: int, layout: str,
-                say: Callable[[str], None]) -> dict[str, np.ndarray] | None:
-    """3. Both models run on one seeded input; returns every tensor a DeformConv reads or
-    writes in the rewritten run (None when it did not run)."""
+                size: tuple[int, int], seed: int, layout: str, say: Callable[[str], None],
+                runtime: str = "onnxruntime",
+                tolerance: float = TOLERANCE) -> dict[str, np.ndarray] | None:
+    """3. Both models run on one seeded input in `runtime`; returns every tensor a
+    DeformConv reads or writes in the rewritten run (None when it did not run). In a
+    runtime other than onnxruntime, the rewritten model's outputs are also compared with
+    onnxruntime's (within `tolerance` of each output's largest value)."""
     h, w = size
     inp = image_input_proto(out)
     others = [i.name for i in out.graph.input
@@ -188,24 +189,26 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     for v in capture:
         if v not in have and v != inp.name:
             probe.graph.output.append(onnx.ValueInfoProto(name=v))
-    say("running the rewritten model")
+    say(f"running the rewritten model in {runtime}")
     try:
-        sess = _ort_session(probe)
-        names = [o.name for o in sess.get_outputs()]
-        vals = dict(zip(names, sess.run(None, {inp.name: x}), strict=True))
-    except Exception as e:  # onnxruntime raises its own types
-        res.items.append(CheckItem("onnxruntime", "rewritten model runs", None, None, False,
+        vals = _session(probe, runtime).run({inp.name: x})
+    except RectonnxError:
+        raise  # the runtime is missing or too old: the user's to fix
+    except Exception as e:  # the runtimes raise their own types
+        res.items.append(CheckItem(runtime, "rewritten model runs", None, None, False,
                                    f"{type(e).__name__}: {str(e)[:300]}"))
         return None
     vals[inp.name] = x
-    say("running the original model")
+    say(f"running the original model in {runtime}")
     try:
-        sess0 = _ort_session(orig)
-        ys0 = sess0.run(None, {sess0.get_inputs()[0].name: x})
+        sess0 = _session(orig, runtime)
+        ys0 = list(sess0.run({sess0.input_names[0]: x}).values())
     except Exception as e:
-        res.items.append(CheckItem("onnxruntime", "original model runs at this size", None,
+        res.items.append(CheckItem(runtime, "original model runs at this size", None,
                                    None, False, f"{type(e).__name__}: {str(e)[:300]}"))
         ys0 = None
+    if runtime != "onnxruntime":
+        _against_onnxruntime(res, out, {inp.name: x}, vals, runtime, tolerance, say)
     for i, o in enumerate(out.graph.output):
         y = vals[o.name]
         finite = bool(np.isfinite(y).all())
@@ -224,12 +227,38 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     return vals
 
 
+def _against_onnxruntime(res: CheckResult, out: onnx.ModelProto, feeds: dict[str, np.ndarray],
+                         vals: dict[str, np.ndarray], runtime: str, tolerance: float,
+                         say: Callable[[str], None]) -> None:
+    """The rewritten model's outputs in `runtime` against onnxruntime's on the same input."""
+    say("running the rewritten model in onnxruntime")
+    try:
+        ref = _session(out).run(feeds)
+    except Exception as e:
+        res.items.append(CheckItem("onnxruntime", "rewritten model runs", None, None, False,
+                                   f"{type(e).__name__}: {str(e)[:300]}"))
+        return
+    for o in out.graph.output:
+        y, r = vals[o.name], ref[o.name]
+        if y.shape != r.shape:
+            res.items.append(CheckItem(o.name, f"{runtime} vs onnxruntime: output shape", None,
+                                       None, False, f"{runtime} {y.shape}, onnxruntime "
+                                                    f"{r.shape}"))
+            continue
+        scale = float(np.abs(r).max()) or 1.0
+        err = float(np.abs(y.astype(np.float64) - r).max() / scale)
+        res.items.append(CheckItem(o.name, f"{runtime} vs onnxruntime (max rel.)", err,
+                                   tolerance, err <= tolerance))
+
+
 def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarray],
-               tolerance: float, use_torch: bool, say: Callable[[str], None]) -> None:
+               tolerance: float, use_torch: bool, say: Callable[[str], None],
+               runtime: str = "onnxruntime") -> None:
     """4. Every DeformConv against the numpy (and torchvision) DeformConv, on the tensors
-    onnxruntime fed it."""
+    the runtime fed it."""
     inits = {t.name: t for t in out.graph.initializer}
     deforms = _deform_convs(out)
+    where = "" if runtime == "onnxruntime" else f", in {runtime}"
     res.torch = False
     for k, n in enumerate(deforms):
         say(f"layer {k + 1}/{len(deforms)}: {n.name}")
@@ -250,15 +279,15 @@ def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarra
         y = vals[n.output[0]]
         scale = float(np.abs(ref).max()) or 1.0
         err = float(np.abs(y - ref).max() / scale)
-        res.items.append(CheckItem(n.name, "DeformConv vs numpy reference (max rel.)", err,
-                                   tolerance, err <= tolerance))
+        res.items.append(CheckItem(n.name, f"DeformConv vs numpy reference (max rel.){where}",
+                                   err, tolerance, err <= tolerance))
         if use_torch:
             tref = torch_deform_conv(xx, ww, off, bb, mask=mm, **kw)
             if tref is not None:
                 res.torch = True
                 terr = float(np.abs(y - tref).max() / scale)
-                res.items.append(CheckItem(n.name, "DeformConv vs torchvision (max rel.)",
-                                           terr, tolerance, terr <= tolerance))
+                res.items.append(CheckItem(n.name, "DeformConv vs torchvision (max rel.)"
+                                           + where, terr, tolerance, terr <= tolerance))
     nested = _nested_deform_convs(out.graph)
     for name in nested:  # a body's tensors cannot be graph outputs: end to end only
         res.items.append(CheckItem(name, "DeformConv inside an If / Loop body", None, None,
@@ -451,11 +480,15 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
           rewritten: onnx.ModelProto | str | Path, *, seed: int = 0, tolerance: float = TOLERANCE,
           use_torch: bool = True, progress: Callable[[str], None] | None = None,
           crop: tuple[int, int, int, int] | None = None,
-          up: tuple[float, float, float] | None = None) -> CheckResult:
+          up: tuple[float, float, float] | None = None,
+          runtime: str = "onnxruntime") -> CheckResult:
     """Run the five checks of the module docstring. `camera` is the calibration as given to
     `rewrite` (before its crop, up direction and resize, which are read from the metadata);
-    `crop` / `up` replace the recorded ones (for models written before they were recorded)."""
+    `crop` / `up` replace the recorded ones (for models written before they were recorded).
+    `runtime` ('onnxruntime' or 'openvino', rectonnx.runtimes) runs checks 3-5; with
+    'openvino' the rewritten model's outputs are also compared with onnxruntime's."""
     say = progress or (lambda s: None)
+    runtime_version(runtime)  # a missing or too old runtime is said before any work
     orig = load_proto(original)
     out = load_proto(rewritten)
     where = "model" if isinstance(rewritten, onnx.ModelProto) else str(rewritten)
@@ -468,8 +501,8 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
     say("rewriting the original again")
     report = _reproduction(res, orig, out, camera, settings, size)
     layout = image_layout(ir.from_proto(out), settings.layout)
-    vals = _end_to_end(res, orig, out, size, seed, layout, say)
+    vals = _end_to_end(res, orig, out, size, seed, layout, say, runtime, tolerance)
     if vals is not None:
-        _per_layer(res, out, vals, tolerance, use_torch, say)
+        _per_layer(res, out, vals, tolerance, use_torch, say, runtime)
         _geometry(res, orig, out, camera, settings, size, vals, report, seed, say)
     return res

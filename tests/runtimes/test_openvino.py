@@ -1,0 +1,149 @@
+"""OpenVINO runs what the pass emits as onnxruntime does: every formulation (a Conv as
+DeformConv or mix+sample; pooling, ConvTranspose and nearest Resize in each of
+settings.OPS_FORMULATIONS and each ConvTranspose form), at batch 1 and with a dynamic batch
+(run at 2), gives outputs within the suite's tolerance (1e-4 of the output's scale) of
+onnxruntime's; `check --runtime openvino` passes on the bundled fixture. `-m slow`: every
+zoo model's rewrite (tests/support/zoo.py, the exports the zoo tests make, shared through
+the session's zoo folder).
+
+Skipped, with the reason, where OpenVINO (>= 2026.5, the first that reads ONNX DeformConv)
+is not installed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from torch import nn
+
+from rectonnx import Report, rewrite
+from rectonnx.errors import RectonnxError
+from rectonnx.runtimes import open_session, runtime_version
+from rectonnx.settings import OPS_FORMULATIONS
+from tests.conftest import relative_error
+
+pytest.importorskip("openvino", reason="OpenVINO is not installed (pip install -e '.[openvino]')")
+try:
+    runtime_version("openvino")  # too old to read DeformConv: the message says which
+except RectonnxError as e:
+    pytest.skip(str(e), allow_module_level=True)
+
+TOL = 1e-4  # of the output's scale: the suite's tolerance (tests/support/zoo.py)
+H, W = 48, 64
+
+
+class AllForms(nn.Module):
+    """Every operator kind the pass rectifies, at shapes that give each Conv formulation:
+    a 3->16 stem and a strided 4->8 Conv (DeformConv), a 16->4 Conv (mix+sample: O <= C/4,
+    stride 1), a depthwise Conv, MaxPool, ConvTranspose (kernel == stride: every transpose
+    form applies), a nearest x2 Resize and an AveragePool."""
+
+    def __init__(self):
+        super().__init__()
+        self.c1 = nn.Conv2d(3, 16, 3, padding=1)
+        self.c2 = nn.Conv2d(16, 4, 3, padding=1)
+        self.c3 = nn.Conv2d(4, 8, 3, 2, 1)
+        self.dw = nn.Conv2d(8, 8, 3, padding=1, groups=8)
+        self.up = nn.ConvTranspose2d(8, 8, 2, 2)
+        self.c4 = nn.Conv2d(8, 2, 3, padding=1)
+
+    def forward(self, x):
+        y = nn.functional.max_pool2d(torch.relu(self.c1(x)), 3, 2, 1)
+        y = torch.relu(self.c3(torch.relu(self.c2(y))))
+        y = torch.relu(self.up(torch.relu(self.dw(y))))
+        y = nn.functional.interpolate(y, scale_factor=2.0, mode="nearest")
+        return self.c4(nn.functional.avg_pool2d(y, 3, 1, 1))
+
+
+VARIANTS = {  # name: rewrite() settings, every one with every operator kind on
+    **{f"ops {f}": {"ops_formulation": f} for f in OPS_FORMULATIONS},
+    **{f"convtranspose {t}": {"transpose_form": t} for t in ("push", "splat", "nearest")},
+    "pool bilinear": {"pool_sampling": "bilinear"},
+    "DeformConv only": {"mixed_max_ratio": 0.0},
+}
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """AllForms at 64x48: batch 1 (dynamo exporter) and a dynamic batch (legacy exporter,
+    dynamic_axes)."""
+    torch.manual_seed(0)
+    net = AllForms().eval()
+    x = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(1))
+    d = tmp_path_factory.mktemp("openvino")
+    fixed, dynamic = d / "fixed.onnx", d / "dynamic.onnx"
+    torch.onnx.export(net, (x,), str(fixed), dynamo=True, opset_version=20)
+    torch.onnx.export(net, (x,), str(dynamic), dynamo=False, opset_version=17,
+                      input_names=["x"], output_names=["y"],
+                      dynamic_axes={"x": {0: "N"}, "y": {0: "N"}})
+    return {"batch 1": onnx.load(str(fixed)), "dynamic batch": onnx.load(str(dynamic))}
+
+
+def _outputs(model, runtime: str, x: np.ndarray) -> list[np.ndarray]:
+    s = open_session(model, runtime)
+    return list(s.run({s.input_names[0]: x}).values())
+
+
+def compare_runtimes(model: onnx.ModelProto, x: np.ndarray) -> float:
+    """Largest error of OpenVINO against onnxruntime over the outputs, relative to the
+    output's scale."""
+    ort, ov = _outputs(model, "onnxruntime", x), _outputs(model, "openvino", x)
+    assert [a.shape for a in ov] == [b.shape for b in ort]
+    return max(relative_error(a, b) for a, b in zip(ov, ort, strict=True))
+
+
+@pytest.mark.parametrize("batch", ["batch 1", "dynamic batch"])
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_every_formulation_runs_in_openvino_as_in_onnxruntime(variant, batch, exported,
+                                                              woodscape):
+    """Each variant's rewrite (every kind rectified, the forms the variant names) in OpenVINO
+    equals onnxruntime within 1e-4 of the output's scale, at batch 1 and at a batch of 2 in
+    the dynamic-batch model; the forms are there (the report says so) and they matter (the
+    rewrite moves the output by far more than the tolerance)."""
+    original = exported[batch]
+    report = Report()
+    model = rewrite(original, woodscape.resized(W, H), ops="all", report=report,
+                    **VARIANTS[variant])
+    forms = sorted({r.formulation for r in report.converted})
+    assert len(report.converted) == 5
+    assert forms == (["DeformConv"] if variant == "DeformConv only" else
+                     ["DeformConv", "mix+sample"]), forms
+    assert sorted(r.op for r in report.ops if r.converted) == \
+        ["AveragePool", "ConvTranspose", "MaxPool", "Resize"]
+    n = 2 if batch == "dynamic batch" else 1
+    assert model.graph.input[0].type.tensor_type.shape.dim[0].HasField("dim_param") == (n == 2)
+    x = np.random.default_rng(2).random((n, 3, H, W), dtype=np.float32)
+    assert compare_runtimes(model, x) <= TOL
+    moved = relative_error(_outputs(model, "onnxruntime", x)[0],
+                           _outputs(original, "onnxruntime", x)[0])
+    assert moved > 100 * TOL
+
+
+def test_check_runs_in_openvino(tmp_path):
+    """`rectonnx check --runtime openvino` on the quick start's rewrite: exit 0, the
+    per-layer items say they ran in OpenVINO, and OpenVINO's output was compared with
+    onnxruntime's within the tolerance."""
+    import json
+
+    from rectonnx.cli import main
+    from tests.conftest import FIXTURES
+
+    out = tmp_path / "tiny_fisheye.onnx"
+    calib = FIXTURES / "woodscape_front_FV.json"
+    assert main(["rewrite", str(FIXTURES / "tiny_fcn.onnx"), str(calib), str(out),
+                 "--input-size", "640x483", "-q"]) == 0
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["check", str(FIXTURES / "tiny_fcn.onnx"), str(calib), str(out),
+                   "--runtime", "openvino", "--json", "-q", "--no-torch"])
+    res = json.loads(buf.getvalue())
+    assert rc == 0 and res["ok"]
+    whats = [i["what"] for i in res["items"]]
+    assert sum(w == "DeformConv vs numpy reference (max rel.), in openvino" for w in whats) == 2
+    vs = [i for i in res["items"] if i["what"] == "openvino vs onnxruntime (max rel.)"]
+    assert len(vs) == 1 and vs[0]["value"] <= vs[0]["limit"] == 1e-4
