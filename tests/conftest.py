@@ -20,6 +20,13 @@ def woodscape():
     return load_camera(WOODSCAPE)
 
 
+@pytest.fixture(scope="session")
+def zoo_workdir(tmp_path_factory):
+    """One folder for the zoo's exports (tests/support/zoo.py): the zoo tests and the
+    OpenVINO sweep of the same models at the same sizes export each network once."""
+    return tmp_path_factory.mktemp("zoo")
+
+
 def relative_error(actual: np.ndarray, expected: np.ndarray) -> float:
     """max |actual - expected| / max |expected|: the error relative to the output's scale."""
     return float(np.abs(actual - expected).max() / np.abs(expected).max())

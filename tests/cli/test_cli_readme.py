@@ -65,6 +65,7 @@ def test_first_result_quick_start_and_api_run_as_written(clone):
     assert "rectonnx: check passed" in out
     assert "rewrite would rectify 2 of 3 Conv layers" in out and "max offset" in out
     assert (clone / "kernels.png").read_bytes().startswith(b"\x89PNG")
+    assert "ratio (rewritten / original median): " in out and "\ncpu: " in out
 
     (lang, code), = blocks("Python API")
     out = run_block(lang, code, clone)

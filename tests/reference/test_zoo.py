@@ -22,8 +22,8 @@ SLOW_SIZE = (241, 320)
 
 
 @pytest.fixture(scope="module")
-def workdir(tmp_path_factory):
-    return tmp_path_factory.mktemp("zoo")
+def workdir(zoo_workdir):
+    return zoo_workdir  # shared with tests/runtimes/test_openvino.py
 
 
 def _check(r: zoo.Result, min_change: float = 100 * zoo.TOL):

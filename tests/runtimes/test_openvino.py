@@ -23,6 +23,7 @@ from rectonnx.errors import RectonnxError
 from rectonnx.runtimes import open_session, runtime_version
 from rectonnx.settings import OPS_FORMULATIONS
 from tests.conftest import relative_error
+from tests.support import zoo
 
 pytest.importorskip("openvino", reason="OpenVINO is not installed (pip install -e '.[openvino]')")
 try:
@@ -147,3 +148,29 @@ def test_check_runs_in_openvino(tmp_path):
     assert sum(w == "DeformConv vs numpy reference (max rel.), in openvino" for w in whats) == 2
     vs = [i for i in res["items"] if i["what"] == "openvino vs onnxruntime (max rel.)"]
     assert len(vs) == 1 and vs[0]["value"] <= vs[0]["limit"] == 1e-4
+
+
+# ---------------------------------------------------------------- the zoo, -m slow
+
+# the sizes of the zoo tests (tests/reference/test_zoo.py), whose dynamo exports are shared
+ZOO_SIZES = {**{n: (241, 320) for n in zoo.MODELS}, **{n: (242, 320) for n in zoo.DETECTION}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("batch", ["batch 1", "dynamic batch"])
+@pytest.mark.parametrize("name", list(ZOO_SIZES))
+def test_zoo_rewrites_run_in_openvino_as_in_onnxruntime(name, batch, woodscape, zoo_workdir):
+    """Every zoo model rewritten with the defaults (DeformConv and mix+sample Convs, the
+    rectified nearest Resize and ConvTranspose where the model has them): OpenVINO's outputs
+    equal onnxruntime's within 1e-4 of the output's scale, at batch 1 (the zoo tests'
+    dynamo export) and at a batch of 2 (a legacy export with a dynamic batch axis)."""
+    size = ZOO_SIZES[name]
+    dynamic = batch == "dynamic batch"
+    _, _, path = zoo.exported(name, "legacy" if dynamic else "dynamo", size, zoo_workdir,
+                              dynamic_batch=dynamic)
+    report = Report()
+    model = rewrite(str(path), woodscape, input_size=size, report=report)
+    assert report.converted
+    n = 2 if dynamic else 1
+    x = np.random.default_rng(3).random((n, 3, *size), dtype=np.float32)
+    assert compare_runtimes(model, x) <= TOL

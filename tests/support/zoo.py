@@ -271,6 +271,36 @@ class ChannelsLast(nn.Module):
 NHWC = "_nhwc"  # a zoo name with this suffix: the same network, exported channels-last
 
 
+def exported(name: str, exporter: str, size: tuple[int, int], workdir: Path,
+             dynamic_batch: bool = False) -> tuple[nn.Module, torch.Tensor, Path]:
+    """(the seeded network, its seeded NCHW input, its ONNX export in `workdir`): an export
+    already there is reused (the same seeded network), so tests sharing a folder share it.
+    `dynamic_batch`: the legacy exporter with a dynamic batch axis on the input and every
+    output (a static export hard-codes batch 1 in its Resize sizes and Concats)."""
+    net = build(name.removesuffix(NHWC))
+    h, w = size
+    x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))
+    path = workdir / f"{name}_{exporter}_{h}x{w}{'_batchN' if dynamic_batch else ''}.onnx"
+    if not path.exists() and dynamic_batch:
+        if exporter != "legacy" or name.endswith(NHWC):
+            raise ValueError("a dynamic batch is exported with the legacy exporter, NCHW")
+        with torch.no_grad():
+            y = net(x)
+        outs = [f"out{i}" for i in range(len(y) if isinstance(y, tuple) else 1)]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(net, (x,), str(path), dynamo=False, opset_version=17,
+                              input_names=["image"], output_names=outs,
+                              dynamic_axes={n: {0: "N"} for n in ["image", *outs]})
+    elif not path.exists():
+        if name.endswith(NHWC):
+            export(ChannelsLast(net).eval(), x.permute(0, 2, 3, 1).contiguous(), path,
+                   exporter)
+        else:
+            export(net, x, path, exporter)
+    return net, x, path
+
+
 def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
         include: str | None = None, exclude: str | None = None,
         check: bool = False) -> Result:
@@ -286,16 +316,7 @@ def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
     t = {}
     t0 = time.perf_counter()
     nhwc = name.endswith(NHWC)
-    net = build(name.removesuffix(NHWC))
-    h, w = size
-    x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))
-    path = workdir / f"{name}_{exporter}_{h}x{w}.onnx"
-    if not path.exists():  # the same seeded network: an earlier export can be reused
-        if nhwc:
-            export(ChannelsLast(net).eval(), x.permute(0, 2, 3, 1).contiguous(), path,
-                   exporter)
-        else:
-            export(net, x, path, exporter)
+    net, x, path = exported(name, exporter, size, workdir)
     t["export"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     report = Report()
