@@ -48,6 +48,12 @@ LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
 # has the two gather layouts only), measured against each other by tools/bench_ops.py
 OPS_FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 LAYOUTS = ("auto", "nchw", "nhwc")  # of the image input (auto: read from the graph)
+# --target: the runtime the model is for, and the forms it sets (README "Runtimes"; each
+# knob given too wins). onnxruntime: the defaults (measured there). openvino: the same forms
+# (measured in OpenVINO 2026.5: tools/bench_targets.py). tensorrt: symmetric DeformConv pads
+# and no -inf constants (graph/targets.py). "portable" (no DeformConv) is issue 16's form.
+TARGETS = ("onnxruntime", "openvino", "tensorrt")
+TARGET_FORMS: dict[str, dict[str, Any]] = {"onnxruntime": {}, "openvino": {}, "tensorrt": {}}
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -102,6 +108,14 @@ def _choice(v: Any, choices: tuple[str, ...], what: str) -> str:
     return v
 
 
+def _target(v: Any) -> str:
+    if v == "portable":
+        raise RectonnxError("target 'portable' (a model without DeformConv) is not built here: "
+                            "it is issue 16's DeformConv-free tiled form; choose one of "
+                            f"{', '.join(TARGETS)}")
+    return _choice(v, TARGETS, "target")
+
+
 @dataclass(frozen=True)
 class Settings:
     """The knobs of one rewrite (README: The command line). Construct with keywords;
@@ -123,6 +137,7 @@ class Settings:
     layout: str = "auto"  # the image input's: nchw, nhwc, or read from the graph
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
+    target: str = "onnxruntime"  # the runtime it is for (TARGETS)
     # not a knob: filled in by `checked`, so equal settings compare equal
     _checked: bool = field(default=False, repr=False, compare=False)
 
@@ -135,6 +150,8 @@ class Settings:
             raise RectonnxError(f"unknown setting(s) {bad}; the settings are "
                                 f"{', '.join(sorted(names))}")
         base = settings if settings is not None else cls()
+        if knobs.get("target") in TARGET_FORMS:  # the target's forms, unless given
+            knobs = {**TARGET_FORMS[knobs["target"]], **knobs}
         return replace(base, **knobs).checked()
 
     def checked(self) -> Settings:
@@ -183,7 +200,8 @@ class Settings:
             upsample_anchor=_choice(self.upsample_anchor, UPSAMPLE_ANCHORS, "upsample_anchor"),
             ops_formulation=_choice(self.ops_formulation, OPS_FORMULATIONS, "ops_formulation"),
             layout=_choice(self.layout, LAYOUTS, "layout"),
-            mixed_max_ratio=float(self.mixed_max_ratio), _checked=True)
+            mixed_max_ratio=float(self.mixed_max_ratio), target=_target(self.target),
+            _checked=True)
 
     def as_dict(self) -> dict:
         """The knobs as JSON-ready values (what the metadata and `--json` record)."""

@@ -155,7 +155,7 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
                         exclude=args.exclude, orientation=args.orientation, scale=args.scale,
                         report=report, ops=args.ops, min_offset=args.min_offset,
                         depthwise=not args.no_depthwise, layout=args.layout,
-                        **_crop_up(args))
+                        target=args.target, **_crop_up(args))
     for w in caught:
         if issubclass(w.category, RuntimeWarning):  # numpy arithmetic, not the user's concern
             _log(args, f"rectonnx: note: {w.message}", 2)

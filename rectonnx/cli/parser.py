@@ -217,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("--no-depthwise", action="store_true",
                     help="keep depthwise Convs as Convs (onnxruntime's DeformConv costs "
                          "10-40x a depthwise Conv); a speed setting, reported")
+    rw.add_argument("--target", default="onnxruntime", metavar="RUNTIME",
+                    help="the runtime the model is for: onnxruntime (default), openvino, or "
+                         "tensorrt (symmetric DeformConv pads, an explicit Pad for the rest; "
+                         "no -inf constants, for FP16); recorded in the model")
     rw.add_argument("--json", action="store_true",
                     help="print a machine-readable summary on stdout "
                          "(docs/rewrite_summary.schema.json)")

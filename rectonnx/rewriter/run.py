@@ -28,6 +28,7 @@ from ..errors import RectonnxError
 from ..geometry.maps import WARN_MISALIGNMENT, Alignment
 from ..graph.prepare import graphs, prepare
 from ..graph.sizes import clash_message, first_clash
+from ..graph.targets import finite_masks, symmetric_pads
 from ..graph.trace import trace
 from ..settings import Settings
 from . import provenance
@@ -118,6 +119,13 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         lower_conv(node, plan.map, entry, ctx)
     for node, plan, entry in others:
         lower_op(node, plan.kind, plan.map, entry, ctx)
+    if settings.target == "tensorrt":  # symmetric pads, no -inf constants
+        padded = set(symmetric_pads(graph, taken))
+        finite_masks(graph)
+        for r in [*report.layers, *report.ops]:  # a Conv's DeformConv keeps its name
+            if r.converted and (r.name in padded or any(
+                    p.startswith(f"rect_{r.name}/") for p in padded)):
+                r.formulation += " + explicit Pad"
 
     report.settings = {**settings.as_dict(), "input_size": [camera.width, camera.height],
                        "camera_model": camera.model}

@@ -411,6 +411,21 @@ def _geometry(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto, cam
         res.items.append(item)
 
 
+def _explicit_pad(out: onnx.ModelProto, n: onnx.NodeProto) -> tuple[int, int, int, int]:
+    """(top, left, bottom, right) of the explicit Pad `--target tensorrt` puts before a
+    DeformConv (graph/targets.py), zeros where there is none: the taps' places in the
+    DeformConv's padded input are that much further from the original input's origin."""
+    made = {o: m for m in out.graph.node for o in m.output}
+    pad = made.get(n.input[0])
+    if pad is None or pad.op_type != "Pad" or "_explicit_pad" not in pad.name:
+        return 0, 0, 0, 0
+    amounts = next((numpy_helper.to_array(t) for t in out.graph.initializer
+                    if t.name == pad.input[1]), None)
+    if amounts is None or amounts.shape != (8,):
+        return 0, 0, 0, 0
+    return int(amounts[2]), int(amounts[3]), int(amounts[6]), int(amounts[7])
+
+
 def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelProto,
                 vals: dict[str, np.ndarray], cam: Camera, settings: Settings, limit: float,
                 rng: np.random.Generator, what: str) -> CheckItem:
@@ -424,8 +439,9 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
     oy, ox = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64),
                          indexing="ij")
     if og == 1 and dk == (kh, kw):  # DeformConv form: the Conv's own window
+        pads = np.add(a.get("pads", (0,) * 4), _explicit_pad(out, n))  # --target tensorrt
         base = regular_taps(dk, tuple(a.get("strides", (1, 1))),
-                            tuple(a.get("dilations", (1, 1))), tuple(a.get("pads", (0,) * 4)),
+                            tuple(a.get("dilations", (1, 1))), tuple(int(p) for p in pads),
                             (h, w))
         base_y, base_x = base[..., 0], base[..., 1]
     elif dk == (1, 1) and og == kh * kw:  # mix+sample: tap t is offset group t of a 1x1

@@ -1,0 +1,140 @@
+"""--target (settings.TARGETS): `tensorrt` gives every DeformConv symmetric pads (an
+explicit Pad of the difference) and no -inf constant, and computes the same numbers as the
+default rewrite; the target is recorded and `check` passes on it; `portable` is refused,
+naming issue 16's form."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto as TP
+from onnx import helper as oh
+from onnx import numpy_helper
+
+from rectonnx import RectonnxError, Report, Settings, rewrite
+from tests.conftest import relative_error, run_ort
+
+H, W = 48, 64
+
+
+def _model() -> onnx.ModelProto:
+    """A Conv with asymmetric pads (stride 2, pads 0,0,1,1: TF's SAME), a ceil-mode MaxPool
+    (its DeformConv form has end pads of its own) and a Conv padded more before than after
+    (1,2,0,1: the explicit Pad moves the origin of the taps' places by one pixel)."""
+    rng = np.random.default_rng(0)
+
+    def init(name, *shape):
+        return numpy_helper.from_array(rng.standard_normal(shape).astype(np.float32) * 0.3,
+                                       name)
+
+    nodes = [oh.make_node("Conv", ["x", "w0", "b0"], ["a"], name="same_conv",
+                          kernel_shape=[3, 3], strides=[2, 2], pads=[0, 0, 1, 1]),
+             oh.make_node("Relu", ["a"], ["r"], name="relu"),
+             oh.make_node("MaxPool", ["r"], ["p"], name="pool", kernel_shape=[3, 3],
+                          strides=[2, 2], ceil_mode=1),
+             oh.make_node("Conv", ["p", "w1"], ["y"], name="conv3", kernel_shape=[3, 3],
+                          pads=[1, 2, 0, 1])]
+    g = oh.make_graph(nodes, "g", [oh.make_tensor_value_info("x", TP.FLOAT, ["N", 3, H, W])],
+                      [oh.make_tensor_value_info("y", TP.FLOAT, None)],
+                      [init("w0", 8, 3, 3, 3), init("b0", 8), init("w1", 4, 8, 3, 3)])
+    return oh.make_model(g, opset_imports=[oh.make_opsetid("", 19)])
+
+
+def _deform_pads(model: onnx.ModelProto) -> list[list[int]]:
+    return [list(next((a.ints for a in n.attribute if a.name == "pads"), [0] * 4))
+            for n in model.graph.node if n.op_type == "DeformConv"]
+
+
+@pytest.fixture(scope="module")
+def rewrites(woodscape):
+    cam = woodscape.resized(W, H)
+    out = {}
+    for target in ("onnxruntime", "tensorrt"):
+        report = Report()
+        out[target] = (rewrite(_model(), cam, ops="all", target=target, report=report), report)
+    return out
+
+
+def test_tensorrt_target_has_symmetric_pads_and_finite_constants(rewrites):
+    default, _ = rewrites["onnxruntime"]
+    trt, report = rewrites["tensorrt"]
+    # what the target removes is there in the default rewrite
+    assert any(p[0] != p[2] or p[1] != p[3] for p in _deform_pads(default))
+    assert any(np.isneginf(numpy_helper.to_array(t)).any() for t in default.graph.initializer
+               if t.data_type == TP.FLOAT)
+    pads = _deform_pads(trt)
+    assert len(pads) == len(_deform_pads(default)) >= 2
+    assert all(p[0] == p[2] and p[1] == p[3] for p in pads), pads
+    explicit = [n for n in trt.graph.node if n.op_type == "Pad"]
+    assert len(explicit) == 3 and all("_explicit_pad" in n.name for n in explicit)
+    for t in trt.graph.initializer:
+        if t.data_type == TP.FLOAT:
+            a = numpy_helper.to_array(t)
+            assert np.isfinite(a).all() and np.abs(a).max(initial=0) <= 65504, t.name
+    forms = {r.name: r.formulation for r in [*report.layers, *report.ops] if r.converted}
+    assert forms["same_conv"] == "DeformConv + explicit Pad"
+    assert forms["pool"].endswith("+ explicit Pad")
+    assert forms["conv3"] == "DeformConv + explicit Pad"
+    assert report.settings["target"] == "tensorrt"
+
+
+def test_tensorrt_target_computes_the_default_rewrites_numbers(rewrites):
+    """The explicit Pad and the finite mask change no number: equal to the default rewrite
+    within 1e-6 of the output's scale, at a batch of 2."""
+    x = np.random.default_rng(1).random((2, 3, H, W), dtype=np.float32)
+    a = run_ort(rewrites["onnxruntime"][0], {"x": x})[0]
+    b = run_ort(rewrites["tensorrt"][0], {"x": x})[0]
+    assert a.shape == b.shape == (2, 4, 11, 17)
+    assert relative_error(b, a) <= 1e-6
+
+
+def test_check_passes_on_a_tensorrt_rewrite(rewrites, woodscape, tmp_path):
+    """`check` reproduces the target from the metadata (the reproduction item) and passes,
+    its geometry items measured for both rectified Convs (a one-pixel shift of the taps
+    keeps them a regular grid, so this does not prove the Pad's amounts are added: that is
+    by construction, verify/check.py `_explicit_pad`)."""
+    from rectonnx import check, save_model
+
+    orig, out = tmp_path / "m.onnx", tmp_path / "m_trt.onnx"
+    onnx.save(_model(), str(orig))
+    save_model(rewrite(str(orig), woodscape, input_size=(H, W), ops="all", target="tensorrt"),
+               out)
+    res = check(orig, woodscape, out, use_torch=False)
+    assert res.ok, [i for i in res.items if not i.ok]
+    assert res.settings["target"] == "tensorrt"
+    grids = {i.name for i in res.items if "tangent-plane" in i.what and i.value is not None}
+    assert grids == {"same_conv", "conv3"}
+
+
+def test_unknown_and_portable_targets_are_refused():
+    with pytest.raises(RectonnxError, match="issue 16's DeformConv-free tiled form"):
+        Settings.build(target="portable")
+    with pytest.raises(RectonnxError, match="target must be one of"):
+        Settings.build(target="coreml")
+
+
+def test_target_on_the_command_line(tmp_path, capsys):
+    """`rewrite --target tensorrt` records the target in the --json settings and the
+    per-layer table names the explicit Pad; `--target portable` is a one-line error, nothing
+    written."""
+    import json
+
+    from rectonnx.cli import main
+    from tests.conftest import FIXTURES
+
+    src = tmp_path / "m.onnx"
+    onnx.save(_model(), str(src))
+    calib = str(FIXTURES / "woodscape_front_FV.json")
+    out = tmp_path / "m_trt.onnx"
+    assert main(["rewrite", str(src), calib, str(out), "--input-size", "64x48", "--target",
+                 "tensorrt", "--json"]) == 0
+    got = capsys.readouterr()
+    assert json.loads(got.out)["settings"]["target"] == "tensorrt"
+    assert "DeformConv + explicit Pad" in got.err
+    bad = tmp_path / "m_portable.onnx"
+    assert main(["rewrite", str(src), calib, str(bad), "--input-size", "64x48", "--target",
+                 "portable"]) == 2
+    err = capsys.readouterr().err
+    assert "issue 16's DeformConv-free tiled form" in err and len(err.strip().splitlines()) == 1
+    assert not bad.exists()
