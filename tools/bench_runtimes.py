@@ -65,14 +65,15 @@ def main() -> None:
                 rows.append((label, f"{h}x{w}", done, rt, res, top))
     print(f"\n{cpu_line(rows[0][4].cpu)}\n")
     print("| model | input | rectified | runtime | original ms | rewritten ms | ratio | "
-          "session peak MB (orig -> new) | rewritten's top op types (ms) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "session MB (orig -> new) | with a run MB | rewritten's top op types (ms) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for label, size, done, rt, res, top in rows:
         o, r = res.original, res.rewritten
         tops = ", ".join(f"{k} {r.ops_ms[k]:.0f}" for k in top)
         print(f"| {label} | {size} | {done} | {rt} {res.runtime_version} | "
               f"{o.median_ms:.0f} | {r.median_ms:.0f} | {res.ratio:.2f} | "
-              f"{o.session_mb:.0f} -> {r.session_mb:.0f} | {tops} |")
+              f"{o.session_mb:.0f} -> {r.session_mb:.0f} | {o.run_mb:.0f} -> {r.run_mb:.0f} | "
+              f"{tops} |")
 
 
 if __name__ == "__main__":

@@ -8,9 +8,10 @@ this machine, measured the way a user would before shipping it.
   medians (rewritten / original).
 - Memory: each model is opened in a fresh child process that imports the runtime, opens
   the session and runs the model once; reported are that process's peak resident set
-  (`resource.getrusage(...).ru_maxrss`: native memory included, which tracemalloc would not
-  see) and its growth over the resident set just before the session was opened (what the
-  model and session themselves cost).
+  (/proc's VmHWM, native memory included, which tracemalloc would not see; not ru_maxrss,
+  which on Linux keeps the parent's peak across fork + exec) and its growth over the
+  resident set just before the session was opened, once the session is open and once it
+  has run (what the model, the session and its activation buffers cost).
 - Time by op type: from onnxruntime's profiler, or OpenVINO's performance counters
   (PERF_COUNT), in separate sessions (profiling slows a run down), per run.
 - The CPU (lscpu's model name, its avx2 / avx512 flags) and the load average when the
@@ -42,9 +43,11 @@ BENCH_SCHEMA = 1  # version of the `bench --json` document
 PROFILE_RUNS = 3  # runs of each model under the profiler
 _FLOATS = {onnx.TensorProto.FLOAT: np.float32, onnx.TensorProto.FLOAT16: np.float16,
            onnx.TensorProto.DOUBLE: np.float64}
-MEMORY_NOTE = ("peak_rss_mb: ru_maxrss of a fresh process that imported the runtime, opened "
-               "the session and ran the model once; session_mb: its growth over the process's "
-               "resident set just before opening the session")
+MEMORY_NOTE = ("peak_rss_mb: peak resident set (VmHWM) of a fresh process that imported "
+               "the runtime, opened the session and ran the model once; session_mb: its "
+               "growth over the process's resident set just before opening the session, "
+               "while opening it; run_mb: the same growth including the run (the runtime's "
+               "buffers for the activations)")
 
 
 @dataclass
@@ -61,6 +64,7 @@ class ModelBench:
     times_ms: list[float]
     peak_rss_mb: float | None = None
     session_mb: float | None = None
+    run_mb: float | None = None
     ops_ms: dict[str, float] = field(default_factory=dict)  # per run, by op type
 
 
@@ -221,9 +225,9 @@ def _stats(times: list[float], path: Path) -> ModelBench:
 
 
 def _memory(path: Path, runtime: str, threads: int | None,
-            shapes: dict[str, tuple[int, list[int]]], seed: int) -> tuple[float, float]:
-    """(peak RSS MB, growth over the RSS before the session, MB) of a child process that
-    opens `path` in `runtime` and runs it once."""
+            shapes: dict[str, tuple[int, list[int]]], seed: int) -> tuple[float, float, float]:
+    """(peak RSS, its growth over the RSS before the session while opening it, and with
+    one run; MB) of a child process that opens `path` in `runtime` and runs it once."""
     job = {"path": str(path), "runtime": runtime, "threads": threads, "seed": seed,
            "shapes": {k: [t, d] for k, (t, d) in shapes.items()}}
     here = str(Path(__file__).resolve().parents[2])  # this rectonnx, in the child too
@@ -235,31 +239,46 @@ def _memory(path: Path, runtime: str, threads: int | None,
     if proc.returncode != 0:
         tail = " ".join(proc.stderr.split())[-400:]
         raise RectonnxError(f"{path}: measuring its memory in a child process failed: {tail}")
-    peak, growth = json.loads(proc.stdout.strip().splitlines()[-1])
-    return peak, growth
+    peak, opened, run = json.loads(proc.stdout.strip().splitlines()[-1])
+    return peak, opened, run
 
 
-def _rss_kb() -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    return 0
+def _status_kb(key: str) -> int | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def _peak_kb() -> int:
+    """This process's peak resident set (KB): /proc's VmHWM, else ru_maxrss. On Linux
+    ru_maxrss carries the parent's peak across fork + exec (a child of a process holding two
+    sessions would report the parent's gigabytes); VmHWM belongs to the process's own memory
+    map, made new by exec."""
+    hwm = _status_kb("VmHWM")
+    if hwm is not None:
+        return hwm
+    import resource
+
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # KB on Linux
 
 
 def memory_child() -> None:
-    """The child of `_memory`: reads its job on stdin, prints [peak MB, growth MB]."""
-    import resource
-
+    """The child of `_memory`: reads its job on stdin, prints [peak, opened, run] MB."""
     job = json.loads(sys.stdin.read())
     if job["runtime"] == "openvino":
         import openvino  # noqa: F401  (its own footprint is not the model's)
     else:
         import onnxruntime  # noqa: F401
-    before = _rss_kb()
+    before = _status_kb("VmRSS") or 0
     sess = open_session(job["path"], job["runtime"], threads=job["threads"])
+    opened = _peak_kb()
     sess.run(_feeds({k: (t, d) for k, (t, d) in job["shapes"].items()}, job["seed"]))
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KB on Linux
-    print(json.dumps([round(peak / 1024, 1), round((peak - before) / 1024, 1)]))
+    peak = _peak_kb()
+    print(json.dumps([round(v / 1024, 1) for v in (peak, opened - before, peak - before)]))
 
 
 def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxruntime",
@@ -331,7 +350,7 @@ def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxru
                         sorted(by_op.items(), key=lambda kv: -kv[1])}
     if memory:
         for p, r, what in zip(paths, result, ("original", "rewritten"), strict=True):
-            r.peak_rss_mb, r.session_mb = _memory(p, runtime, threads, shapes, seed)
+            r.peak_rss_mb, r.session_mb, r.run_mb = _memory(p, runtime, threads, shapes, seed)
             step(f"measured the {what} model's memory")
     return BenchResult(runtime, version, threads, runs, warmup,
                        {n: d for n, (_, d) in shapes.items()}, cpu, result[0], result[1],
@@ -346,12 +365,13 @@ def bench_table(res: BenchResult, top: int = 12) -> str:
              f"{res.threads or 'default'} threads, {res.runs} runs after {res.warmup} warm-up "
              f"each, interleaved; input {ins}", cpu_line(res.cpu)]
     rows = [("model", "median ms", "q1-q3 ms", "min-max ms", "file MB", "peak RSS MB",
-             "session MB")]
+             "session MB", "with a run MB")]
     for what, m in (("original", res.original), ("rewritten", res.rewritten)):
         rows.append((what, f"{m.median_ms:.2f}", f"{m.q1_ms:.2f}-{m.q3_ms:.2f}",
-                     f"{m.min_ms:.2f}-{m.max_ms:.2f}", f"{m.file_mb:.1f}",
+                     f"{m.min_ms:.2f}-{m.max_ms:.2f}", f"{m.file_mb:.3g}",
                      "-" if m.peak_rss_mb is None else f"{m.peak_rss_mb:.0f}",
-                     "-" if m.session_mb is None else f"{m.session_mb:.0f}"))
+                     "-" if m.session_mb is None else f"{m.session_mb:.0f}",
+                     "-" if m.run_mb is None else f"{m.run_mb:.0f}"))
     lines.append(_table(rows))
     lines.append(f"ratio (rewritten / original median): {res.ratio:.3f}")
     if res.original.ops_ms or res.rewritten.ops_ms:

@@ -24,7 +24,7 @@ CALIB = FIXTURES / "woodscape_front_FV.json"
 KEYS = {"schema", "rectonnx", "runtime", "runtime_version", "threads", "runs", "warmup",
         "order", "inputs", "cpu", "memory", "profile_runs", "original", "rewritten", "ratio"}
 MODEL_KEYS = {"path", "file_mb", "median_ms", "q1_ms", "q3_ms", "min_ms", "max_ms",
-              "times_ms", "peak_rss_mb", "session_mb", "ops_ms"}
+              "times_ms", "peak_rss_mb", "session_mb", "run_mb", "ops_ms"}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def _check_document(doc: dict, runtime: str, deform_op: str) -> None:
         assert MODEL_KEYS <= set(m) and len(m["times_ms"]) == 3
         assert m["median_ms"] == pytest.approx(statistics.median(m["times_ms"]), rel=1e-3)
         assert m["min_ms"] <= m["q1_ms"] <= m["median_ms"] <= m["q3_ms"] <= m["max_ms"]
-        assert m["peak_rss_mb"] > 0 and m["session_mb"] > 0
+        assert m["peak_rss_mb"] >= m["run_mb"] >= m["session_mb"] > 0
     assert doc["ratio"] == pytest.approx(doc["rewritten"]["median_ms"] /
                                          doc["original"]["median_ms"], rel=1e-9)
     assert deform_op in doc["rewritten"]["ops_ms"] and deform_op not in doc["original"]["ops_ms"]
@@ -124,3 +124,20 @@ def test_a_dynamic_size_is_fed_at_input_size(tmp_path):
     rc, out = _run(["bench", str(path), str(path), "--runs", "1", "--input-size", "64x48",
                     "--json", "-q", "--no-memory", "--no-profile"])
     assert rc == 0 and json.loads(out)["inputs"] == {"x": [1, 3, 48, 64]}
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_on_a_terminal(rewritten, monkeypatch):
+    """On a terminal, stderr shows a bar that ends at every step done (and is cleared)."""
+    term = _Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    rc, _ = _run(["bench", str(TINY), str(rewritten), "--runs", "2", "--warmup", "0",
+                  "--no-memory", "--no-profile"])
+    assert rc == 0
+    text = term.getvalue()
+    assert "rectonnx: bench [" in text and "] 6/6 run 2/2" in text  # 2 opens + 2 x 2 runs
+    assert text.endswith("\r\033[K")
