@@ -150,8 +150,9 @@ class Settings:
             raise RectonnxError(f"unknown setting(s) {bad}; the settings are "
                                 f"{', '.join(sorted(names))}")
         base = settings if settings is not None else cls()
-        if knobs.get("target") in TARGET_FORMS:  # the target's forms, unless given
-            knobs = {**TARGET_FORMS[knobs["target"]], **knobs}
+        target = knobs.get("target")
+        if isinstance(target, str) and target in TARGET_FORMS:  # its forms, unless given
+            knobs = {**TARGET_FORMS[target], **knobs}
         return replace(base, **knobs).checked()
 
     def checked(self) -> Settings:
