@@ -48,12 +48,16 @@ LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
 # has the two gather layouts only), measured against each other by tools/bench_ops.py
 OPS_FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 LAYOUTS = ("auto", "nchw", "nhwc")  # of the image input (auto: read from the graph)
-# --target: the runtime the model is for, and the forms it sets (README "Runtimes"; each
-# knob given too wins). onnxruntime: the defaults (measured there). openvino: the same forms
-# (measured in OpenVINO 2026.5: tools/bench_targets.py). tensorrt: symmetric DeformConv pads
-# and no -inf constants (graph/targets.py). "portable" (no DeformConv) is issue 16's form.
+# --target: the runtime the model is for, and the forms it sets (README "Runtimes"; a knob
+# given too wins). onnxruntime: the defaults (measured there). openvino: the rectified
+# pooling / Resize as gather_nchw, whose DeformConv form OpenVINO 2026.5 runs slowly
+# (PP-OCRv4 at 480x640: 0.73x the default's time there, 1.31x in onnxruntime; mix+sample
+# kept: without it FCN-ResNet50 took 1.16x, PP-OCRv4 0.91x; tools/bench_targets.py).
+# tensorrt: the defaults with symmetric DeformConv pads and no -inf constants
+# (graph/targets.py). "portable" (no DeformConv) is issue 16's form, not built here.
 TARGETS = ("onnxruntime", "openvino", "tensorrt")
-TARGET_FORMS: dict[str, dict[str, Any]] = {"onnxruntime": {}, "openvino": {}, "tensorrt": {}}
+TARGET_FORMS: dict[str, dict[str, Any]] = {
+    "onnxruntime": {}, "openvino": {"ops_formulation": "gather_nchw"}, "tensorrt": {}}
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:

@@ -46,25 +46,32 @@ def main() -> None:
                 h, w = (int(v) for v in args.fcn_size.split("x"))
                 src, label = Path(tmp) / f"fcn_{h}x{w}.onnx", "FCN-ResNet50"
                 export_torchvision("fcn", src, h, w)
-            report = rectonnx.Report()
-            dst = Path(tmp) / f"{name}_fisheye.onnx"
-            rectonnx.save_model(rectonnx.rewrite(str(src), cam, input_size=(h, w),
-                                                 report=report), dst)
-            mixed = sum(r.formulation == "mix+sample" for r in report.converted)
-            other = sum(r.converted for r in report.ops)
-            done = f"{len(report.converted)}/{len(report.layers)} Conv" + (
-                f" ({mixed} mix+sample)" if mixed else "") + (f" + {other} other" if other
-                                                              else "")
-            for rt in args.runtimes.split(","):
-                print(f"{label} {h}x{w} in {rt} ...", file=sys.stderr, flush=True)
-                res = bench(src, dst, runtime=rt, threads=args.threads, runs=args.runs,
-                            warmup=args.warmup)
-                d = res.as_dict()
-                print(json.dumps({"model": label, "size": f"{h}x{w}", **d}), flush=True)
-                top = [k for k in d["rewritten"]["ops_ms"]][:2]
-                rows.append((label, f"{h}x{w}", done, rt, res, top))
+            runtimes = args.runtimes.split(",")
+            for target in runtimes:
+                report = rectonnx.Report()
+                dst = Path(tmp) / f"{name}_fisheye_{target}.onnx"
+                rectonnx.save_model(rectonnx.rewrite(str(src), cam, input_size=(h, w),
+                                                     report=report, target=target), dst)
+                if not any(r.converted for r in report.ops) and target != runtimes[0]:
+                    continue  # --target changes only the other operators' forms
+                mixed = sum(r.formulation == "mix+sample" for r in report.converted)
+                other = sum(r.converted for r in report.ops)
+                done = f"{len(report.converted)}/{len(report.layers)} Conv" + (
+                    f" ({mixed} mix+sample)" if mixed else "") + (
+                    f" + {other} other" if other else "")
+                for rt in runtimes if target == runtimes[0] else [target]:
+                    print(f"{label} {h}x{w} --target {target} in {rt} ...", file=sys.stderr,
+                          flush=True)
+                    res = bench(src, dst, runtime=rt, threads=args.threads, runs=args.runs,
+                                warmup=args.warmup)
+                    d = res.as_dict()
+                    print(json.dumps({"model": label, "size": f"{h}x{w}", "target": target,
+                                      **d}), flush=True)
+                    top = [k for k in d["rewritten"]["ops_ms"]][:2]
+                    rows.append((label, f"{h}x{w}", f"`--target {target}`: {done}", rt, res,
+                                 top))
     print(f"\n{cpu_line(rows[0][4].cpu)}\n")
-    print("| model | input | rectified | runtime | original ms | rewritten ms | ratio | "
+    print("| model | input | rewrite | runtime | original ms | rewritten ms | ratio | "
           "session MB (orig -> new) | with a run MB | rewritten's top op types (ms) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for label, size, done, rt, res, top in rows:

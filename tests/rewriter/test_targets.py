@@ -138,3 +138,16 @@ def test_target_on_the_command_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "issue 16's DeformConv-free tiled form" in err and len(err.strip().splitlines()) == 1
     assert not bad.exists()
+
+
+def test_a_target_sets_its_forms_unless_a_knob_is_given():
+    """--target openvino: the rectified pooling / Resize as gather_nchw (measured faster
+    there, settings.TARGET_FORMS); a form given as well wins; the metadata round trip keeps
+    both (check reproduces the same rewrite)."""
+    s = Settings.build(target="openvino")
+    assert s.ops_formulation == "gather_nchw" and s.target == "openvino"
+    assert Settings.build(target="openvino", ops_formulation="gridsample").ops_formulation \
+        == "gridsample"
+    assert Settings.build(target="tensorrt").ops_formulation == "deformconv"
+    back, _ = Settings.from_metadata(s.to_metadata((48, 64), "radial_poly"))
+    assert back == s
