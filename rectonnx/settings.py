@@ -141,7 +141,7 @@ class Settings:
     layout: str = "auto"  # the image input's: nchw, nhwc, or read from the graph
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
-    target: str = "onnxruntime"  # the runtime it is for (TARGETS)
+    target: str = "onnxruntime"  # the runtime it is for (TARGETS; build() sets its forms)
     # not a knob: filled in by `checked`, so equal settings compare equal
     _checked: bool = field(default=False, repr=False, compare=False)
 
