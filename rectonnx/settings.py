@@ -51,6 +51,16 @@ LAYOUTS = ("auto", "nchw", "nhwc")  # of the image input (auto: read from the gr
 # "auto": measured from the network by `rewrite` (rewriter/orientation.py), which records the
 # orientation it chose, so a rewritten model's metadata never says "auto"
 ORIENTATION_CHOICES = (*ORIENTATIONS, "auto")
+# --target: the runtime the model is for, and the forms it sets (README "Runtimes"; a knob
+# given too wins). onnxruntime: the defaults (measured there). openvino: the rectified
+# pooling / Resize as gather_nchw, whose DeformConv form OpenVINO 2026.5 runs slowly
+# (PP-OCRv4 at 480x640: 0.73x the default's time there, 1.31x in onnxruntime; mix+sample
+# kept: without it FCN-ResNet50 took 1.16x, PP-OCRv4 0.91x; tools/bench_targets.py).
+# tensorrt: the defaults with symmetric DeformConv pads and no -inf constants
+# (graph/targets.py). "portable" (no DeformConv) is issue 16's form, not built here.
+TARGETS = ("onnxruntime", "openvino", "tensorrt")
+TARGET_FORMS: dict[str, dict[str, Any]] = {
+    "onnxruntime": {}, "openvino": {"ops_formulation": "gather_nchw"}, "tensorrt": {}}
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -105,6 +115,14 @@ def _choice(v: Any, choices: tuple[str, ...], what: str) -> str:
     return v
 
 
+def _target(v: Any) -> str:
+    if v == "portable":
+        raise RectonnxError("target 'portable' (a model without DeformConv) is not built here: "
+                            "it is issue 16's DeformConv-free tiled form; choose one of "
+                            f"{', '.join(TARGETS)}")
+    return _choice(v, TARGETS, "target")
+
+
 @dataclass(frozen=True)
 class Settings:
     """The knobs of one rewrite (README: The command line). Construct with keywords;
@@ -127,6 +145,7 @@ class Settings:
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
     offsets_input: bool = False  # the Conv offsets as model inputs (a fleet model)
+    target: str = "onnxruntime"  # the runtime it is for (TARGETS; build() sets its forms)
     # not a knob: filled in by `checked`, so equal settings compare equal
     _checked: bool = field(default=False, repr=False, compare=False)
 
@@ -139,6 +158,9 @@ class Settings:
             raise RectonnxError(f"unknown setting(s) {bad}; the settings are "
                                 f"{', '.join(sorted(names))}")
         base = settings if settings is not None else cls()
+        target = knobs.get("target")
+        if isinstance(target, str) and target in TARGET_FORMS:  # its forms, unless given
+            knobs = {**TARGET_FORMS[target], **knobs}
         return replace(base, **knobs).checked()
 
     def checked(self) -> Settings:
@@ -190,7 +212,8 @@ class Settings:
             upsample_anchor=_choice(self.upsample_anchor, UPSAMPLE_ANCHORS, "upsample_anchor"),
             ops_formulation=_choice(self.ops_formulation, OPS_FORMULATIONS, "ops_formulation"),
             layout=_choice(self.layout, LAYOUTS, "layout"),
-            mixed_max_ratio=float(self.mixed_max_ratio), _checked=True)
+            mixed_max_ratio=float(self.mixed_max_ratio), target=_target(self.target),
+            _checked=True)
 
     def as_dict(self) -> dict:
         """The knobs as JSON-ready values (what the metadata and `--json` record)."""

@@ -6,17 +6,19 @@ Given the original model, the calibration and the rewritten model, five checks:
    at the recorded input size) and settings;
 2. reproduction: rewriting the original again with those settings gives the same model
    (byte for byte, else the same offset tensors);
-3. end to end: original and rewritten models run in onnxruntime on the same seeded random
-   input; the outputs must be finite and of equal shapes, and how much the rewrite changed
-   them is reported (random input exaggerates the change compared to real images);
-4. per layer: every DeformConv's output in onnxruntime is compared with an independent
-   execution of the same operation on the same input tensor, captured from the onnxruntime
-   run: `deform_conv` below (numpy, float64) always, and torchvision's deform_conv2d where
+3. end to end: original and rewritten models run in onnxruntime (or OpenVINO, `runtime`:
+   then the rewritten model's outputs are also compared with onnxruntime's) on the same
+   seeded random input; the outputs must be finite and of equal shapes, and how much the
+   rewrite changed them is reported (random input exaggerates the change compared to real
+   images);
+4. per layer: every DeformConv's output in that runtime is compared with an independent
+   execution of the same operation on the same input tensor, captured from the same run:
+   `deform_conv` below (numpy, float64) always, and torchvision's deform_conv2d where
    torch is installed. The torch reference of the whole network (`reference.py`) needs the
    torch module, which cannot be rebuilt from ONNX alone, so it is not used here.
 
 5. geometry: for a seeded sample of output locations of every DeformConv, the image pixels
-   its taps read (its offsets as onnxruntime computed them, through the traced place of its
+   its taps read (its offsets as the runtime computed them, through the traced place of its
    input in the image) form the regular tangent-plane grid the method promises, checked with
    the camera alone (verify/geometry.py, none of the pass's kernel maths).
 
@@ -45,6 +47,7 @@ from ..graph.nodes import window
 from ..graph.prepare import image_input_proto, image_layout, load_proto, prepare
 from ..graph.trace import trace
 from ..rewriter import Report, provenance, rewrite
+from ..runtimes import open_session, runtime_version
 from ..settings import Settings
 from .deform_conv import deform_conv, torch_deform_conv
 from .geometry import PARTS, tap_grid
@@ -87,13 +90,8 @@ class CheckResult:
                 "items": [asdict(i) for i in self.items]}
 
 
-def _ort_session(model: onnx.ModelProto):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.log_severity_level = 3
-    return ort.InferenceSession(model.SerializeToString(), opts,
-                                providers=["CPUExecutionProvider"])
+def _session(model: onnx.ModelProto, runtime: str = "onnxruntime"):
+    return open_session(model, runtime)
 
 
 def _attrs(node: onnx.NodeProto) -> dict:
@@ -164,12 +162,15 @@ def _nested_deform_convs(graph: onnx.GraphProto, inside: bool = False) -> list[s
 
 
 def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
-                size: tuple[int, int], seed: int, layout: str,
-                say: Callable[[str], None], cameras: int = 1,
-                feeds: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray] | None:
-    """3. Both models run on one seeded input (a rig: one image per camera; a fleet model:
-    with this unit's offsets as `feeds`); returns every tensor a DeformConv reads or writes
-    in the rewritten run (None when it did not run)."""
+                size: tuple[int, int], seed: int, layout: str, say: Callable[[str], None],
+                runtime: str = "onnxruntime", tolerance: float = TOLERANCE,
+                cameras: int = 1, feeds: dict[str, np.ndarray] | None = None
+                ) -> dict[str, np.ndarray] | None:
+    """3. Both models run on one seeded input in `runtime` (a rig: one image per camera; a
+    fleet model: with this unit's offsets as `feeds`); returns every tensor a DeformConv
+    reads or writes in the rewritten run (None when it did not run). In a runtime other
+    than onnxruntime, the rewritten model's outputs are also compared with onnxruntime's
+    (within `tolerance` of each output's largest value)."""
     h, w = size
     feeds = feeds or {}
     inp = image_input_proto(out)
@@ -199,29 +200,32 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     for v in capture:
         if v not in have and v != inp.name:
             probe.graph.output.append(onnx.ValueInfoProto(name=v))
-    say("running the rewritten model")
+    say(f"running the rewritten model in {runtime}")
     try:
-        sess = _ort_session(probe)
-        names = [o.name for o in sess.get_outputs()]
-        vals = dict(zip(names, sess.run(None, {inp.name: x, **feeds}), strict=True))
-    except Exception as e:  # onnxruntime raises its own types
-        res.items.append(CheckItem("onnxruntime", "rewritten model runs", None, None, False,
+        vals = _session(probe, runtime).run({inp.name: x, **feeds})
+    except RectonnxError:
+        raise  # the runtime is missing or too old: the user's to fix
+    except Exception as e:  # the runtimes raise their own types
+        res.items.append(CheckItem(runtime, "rewritten model runs", None, None, False,
                                    f"{type(e).__name__}: {str(e)[:300]}"))
         return None
     vals[inp.name] = x
-    say("running the original model")
+    say(f"running the original model in {runtime}")
     try:
-        sess0 = _ort_session(orig)
-        i0 = sess0.get_inputs()[0]
-        if i0.shape and i0.shape[0] == 1 and x.shape[0] > 1:  # a rig's batch, image by image
-            parts = [sess0.run(None, {i0.name: x[b:b + 1]}) for b in range(x.shape[0])]
+        sess0 = _session(orig, runtime)
+        d0 = image_input_proto(orig).type.tensor_type.shape.dim[0]
+        if d0.HasField("dim_value") and d0.dim_value == 1 and x.shape[0] > 1:
+            parts = [list(sess0.run({sess0.input_names[0]: x[b:b + 1]}).values())
+                     for b in range(x.shape[0])]  # a rig's batch, image by image
             ys0 = [np.concatenate(ys) for ys in zip(*parts, strict=True)]
         else:
-            ys0 = sess0.run(None, {i0.name: x})
+            ys0 = list(sess0.run({sess0.input_names[0]: x}).values())
     except Exception as e:
-        res.items.append(CheckItem("onnxruntime", "original model runs at this size", None,
+        res.items.append(CheckItem(runtime, "original model runs at this size", None,
                                    None, False, f"{type(e).__name__}: {str(e)[:300]}"))
         ys0 = None
+    if runtime != "onnxruntime":
+        _against_onnxruntime(res, out, {inp.name: x, **feeds}, vals, runtime, tolerance, say)
     for i, o in enumerate(out.graph.output):
         y = vals[o.name]
         finite = bool(np.isfinite(y).all())
@@ -240,12 +244,38 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     return vals
 
 
+def _against_onnxruntime(res: CheckResult, out: onnx.ModelProto, feeds: dict[str, np.ndarray],
+                         vals: dict[str, np.ndarray], runtime: str, tolerance: float,
+                         say: Callable[[str], None]) -> None:
+    """The rewritten model's outputs in `runtime` against onnxruntime's on the same input."""
+    say("running the rewritten model in onnxruntime")
+    try:
+        ref = _session(out).run(feeds)
+    except Exception as e:
+        res.items.append(CheckItem("onnxruntime", "rewritten model runs", None, None, False,
+                                   f"{type(e).__name__}: {str(e)[:300]}"))
+        return
+    for o in out.graph.output:
+        y, r = vals[o.name], ref[o.name]
+        if y.shape != r.shape:
+            res.items.append(CheckItem(o.name, f"{runtime} vs onnxruntime: output shape", None,
+                                       None, False, f"{runtime} {y.shape}, onnxruntime "
+                                                    f"{r.shape}"))
+            continue
+        scale = float(np.abs(r).max()) or 1.0
+        err = float(np.abs(y.astype(np.float64) - r).max() / scale)
+        res.items.append(CheckItem(o.name, f"{runtime} vs onnxruntime (max rel.)", err,
+                                   tolerance, err <= tolerance))
+
+
 def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarray],
-               tolerance: float, use_torch: bool, say: Callable[[str], None]) -> None:
+               tolerance: float, use_torch: bool, say: Callable[[str], None],
+               runtime: str = "onnxruntime") -> None:
     """4. Every DeformConv against the numpy (and torchvision) DeformConv, on the tensors
-    onnxruntime fed it."""
+    the runtime fed it."""
     inits = {t.name: t for t in out.graph.initializer}
     deforms = _deform_convs(out)
+    where = "" if runtime == "onnxruntime" else f", in {runtime}"
     res.torch = False
     for k, n in enumerate(deforms):
         say(f"layer {k + 1}/{len(deforms)}: {n.name}")
@@ -266,15 +296,15 @@ def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarra
         y = vals[n.output[0]]
         scale = float(np.abs(ref).max()) or 1.0
         err = float(np.abs(y - ref).max() / scale)
-        res.items.append(CheckItem(n.name, "DeformConv vs numpy reference (max rel.)", err,
-                                   tolerance, err <= tolerance))
+        res.items.append(CheckItem(n.name, f"DeformConv vs numpy reference (max rel.){where}",
+                                   err, tolerance, err <= tolerance))
         if use_torch:
             tref = torch_deform_conv(xx, ww, off, bb, mask=mm, **kw)
             if tref is not None:
                 res.torch = True
                 terr = float(np.abs(y - tref).max() / scale)
-                res.items.append(CheckItem(n.name, "DeformConv vs torchvision (max rel.)",
-                                           terr, tolerance, terr <= tolerance))
+                res.items.append(CheckItem(n.name, "DeformConv vs torchvision (max rel.)"
+                                           + where, terr, tolerance, terr <= tolerance))
     nested = _nested_deform_convs(out.graph)
     for name in nested:  # a body's tensors cannot be graph outputs: end to end only
         res.items.append(CheckItem(name, "DeformConv inside an If / Loop body", None, None,
@@ -404,6 +434,21 @@ def _geometry(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
             res.items.append(item)
 
 
+def _explicit_pad(out: onnx.ModelProto, n: onnx.NodeProto) -> tuple[int, int, int, int]:
+    """(top, left, bottom, right) of the explicit Pad `--target tensorrt` puts before a
+    DeformConv (graph/targets.py), zeros where there is none: the taps' places in the
+    DeformConv's padded input are that much further from the original input's origin."""
+    made = {o: m for m in out.graph.node for o in m.output}
+    pad = made.get(n.input[0])
+    if pad is None or pad.op_type != "Pad" or "_explicit_pad" not in pad.name:
+        return 0, 0, 0, 0
+    amounts = next((numpy_helper.to_array(t) for t in out.graph.initializer
+                    if t.name == pad.input[1]), None)
+    if amounts is None or amounts.shape != (8,):
+        return 0, 0, 0, 0
+    return int(amounts[2]), int(amounts[3]), int(amounts[6]), int(amounts[7])
+
+
 def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelProto,
                 vals: dict[str, np.ndarray], cam: Camera, settings: Settings, limit: float,
                 rng: np.random.Generator, what: str, element: int = 0) -> CheckItem:
@@ -418,8 +463,9 @@ def _layer_grid(n: onnx.NodeProto, conv, m: SpatialMap, shapes, out: onnx.ModelP
     oy, ox = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64),
                          indexing="ij")
     if og == 1 and dk == (kh, kw):  # DeformConv form: the Conv's own window
+        pads = np.add(a.get("pads", (0,) * 4), _explicit_pad(out, n))  # --target tensorrt
         base = regular_taps(dk, tuple(a.get("strides", (1, 1))),
-                            tuple(a.get("dilations", (1, 1))), tuple(a.get("pads", (0,) * 4)),
+                            tuple(a.get("dilations", (1, 1))), tuple(int(p) for p in pads),
                             (h, w))
         base_y, base_x = base[..., 0], base[..., 1]
     elif dk == (1, 1) and og == kh * kw:  # mix+sample: tap t is offset group t of a 1x1
@@ -509,8 +555,8 @@ def _fleet(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     n = len(cameras)
     x = np.random.default_rng([seed, 1]).random(
         (n, h, w, 3) if layout == "nhwc" else (n, 3, h, w), dtype=np.float32)
-    ys = _ort_session(out).run(None, {inp.name: x, **arrays})
-    y0 = _ort_session(const).run(None, {inp.name: x})
+    ys = list(_session(out).run({inp.name: x, **arrays}).values())
+    y0 = list(_session(const).run({inp.name: x}).values())
     worst = max(float(np.abs(a.astype(np.float64) - b).max() / (np.abs(b).max() or 1.0))
                 for a, b in zip(ys, y0, strict=True))
     steps = sorted(r["step"] for r in fleet_spec(out)["inputs"])
@@ -529,15 +575,19 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera | list[Camera],
           use_torch: bool = True, progress: Callable[[str], None] | None = None,
           crop: tuple[int, int, int, int] | None = None,
           up: tuple[float, float, float] | None = None,
-          unit_file: str | Path | None = None) -> CheckResult:
+          unit_file: str | Path | None = None,
+          runtime: str = "onnxruntime") -> CheckResult:
     """Run the five checks of the module docstring. `camera` is the calibration as given to
     `rewrite` (before its crop, up direction and resize, which are read from the metadata),
     or a rig's list of them in order; `crop` / `up` replace the recorded ones (for models
     written before they were recorded). A fleet model (`offsets_input`) is checked with this
     unit's offsets (those of `unit_file`, a .npz from `rectonnx offsets`, when given),
-    against the constant rewrite for it instead of a reproduction."""
+    against the constant rewrite for it instead of a reproduction. `runtime`
+    ('onnxruntime' or 'openvino', rectonnx.runtimes) runs checks 3-5; with 'openvino' the
+    rewritten model's outputs are also compared with onnxruntime's."""
     say = progress or (lambda s: None)
-    cameras = [camera] if isinstance(camera, Camera) else list(camera)
+    runtime_version(runtime)  # a missing or too old runtime is said before any work
+    cameras = list(camera) if isinstance(camera, list | tuple) else [camera]
     orig = load_proto(original)
     out = load_proto(rewritten)
     where = "model" if isinstance(rewritten, onnx.ModelProto) else str(rewritten)
@@ -558,8 +608,9 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera | list[Camera],
         _provenance(res, out, cameras, settings, size, recorded)
         say("rewriting the original again")
         report = _reproduction(res, orig, out, camera, settings, size)
-    vals = _end_to_end(res, orig, out, size, seed, layout, say, len(cameras), feeds)
+    vals = _end_to_end(res, orig, out, size, seed, layout, say, runtime, tolerance,
+                       len(cameras), feeds)
     if vals is not None:
-        _per_layer(res, out, vals, tolerance, use_torch, say)
+        _per_layer(res, out, vals, tolerance, use_torch, say, runtime)
         _geometry(res, orig, out, cameras, settings, size, vals, report, seed, say)
     return res
