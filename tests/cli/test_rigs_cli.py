@@ -137,3 +137,19 @@ def test_info_shows_a_rewritten_models_cameras(rig_files, tmp_path, capsys):
     assert code == 0 and "for a rig of 2 cameras at 160x121: camera 0 sha256" in text
     code, text, _ = run_cli(capsys, "info", out, "--json")
     assert len(json.loads(text)["rewritten"]["cameras"]) == 2
+
+
+def test_rig_and_fleet_models_run_in_openvino(rig_files, tmp_path, capsys):
+    """check --runtime openvino: the rig's Tile of per-camera offsets and a fleet model's
+    offsets inputs run there, equal to onnxruntime's outputs within check's tolerance."""
+    pytest.importorskip("openvino", reason="OpenVINO not installed (the [openvino] extra)")
+    rig, fleet = tmp_path / "rig.onnx", tmp_path / "fleet.onnx"
+    assert run_cli(capsys, "rewrite", MODEL, *rig_files[:2], rig, "--input-size", SIZE)[0] == 0
+    code, _, err = run_cli(capsys, "check", MODEL, *rig_files[:2], rig, "--runtime",
+                           "openvino")
+    assert code == 0 and "openvino vs onnxruntime" in err, err
+    assert run_cli(capsys, "rewrite", MODEL, FRONT, fleet, "--offsets-input", "--input-size",
+                   SIZE)[0] == 0
+    code, _, err = run_cli(capsys, "check", MODEL, rig_files[1], fleet, "--runtime",
+                           "openvino")
+    assert code == 0 and "openvino vs onnxruntime" in err, err
