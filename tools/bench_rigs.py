@@ -3,8 +3,9 @@ onnxruntime, and what a fleet's unit files cost to make.
 
     python tools/bench_rigs.py [--models fcn,ppocr] [--runs 5] [--threads 2] [--units 40]
 
-For each model (FCN-ResNet50 at 320x242, random weights, dynamo export; PP-OCRv4 at 640x480
-from the rapidocr wheel) and the four-camera WoodScape rig of tests/support/rigs.py:
+For each model (FCN-ResNet50 at 320x242, random weights, dynamo export with a dynamic
+batch; PP-OCRv4 at 640x480 from the rapidocr wheel) and the four-camera WoodScape rig of
+tests/support/rigs.py:
 - latency, runs interleaved, medians: the original on 4 images one by one; the 4 single-camera
   rewrites one image each (4 sessions); the rig model on the batch of 4; a fleet model
   (`offsets_input`, batch 1, the unit's arrays fed) against the constant rewrite (batch 1);
@@ -80,15 +81,21 @@ def bench(name: str, runs: int, threads: int, units: int, work: Path) -> list[st
     from rectonnx import rewrite, save_model
     from rectonnx.rewriter.fleet import unit_offsets
     from tests.support.rigs import woodscape_rig
-    from tools.bench import export_torchvision, ppocr_path
+    from tools.bench import ppocr_path
 
     warnings.simplefilter("ignore")
     from rectonnx import load_camera
 
     h, w = (242, 320) if name == "fcn" else (480, 640)
-    if name == "fcn":
+    if name == "fcn":  # a dynamic batch: a fixed batch 1 is baked into FCN's final Resize
+        import torch
+
+        from tests.support.zoo import build
+
         src = work / "fcn.onnx"
-        export_torchvision("fcn", src, h, w)
+        torch.onnx.export(build("fcn_resnet50"), (torch.rand(2, 3, h, w),), str(src),
+                          dynamo=True, opset_version=20,
+                          dynamic_shapes=({0: torch.export.Dim("batch")},))
     else:
         src = ppocr_path()
     front = load_camera(CALIB)
