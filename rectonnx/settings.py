@@ -35,6 +35,7 @@ from .geometry.sampling import (
     TRANSPOSE_FORMS,
     UPSAMPLE_ANCHORS,
 )
+from .geometry.tiles import DEFAULT_TILE_TOLERANCE
 
 OP_KINDS = ("conv", "pool", "convtranspose", "resize")
 DEFAULT_OPS = ("conv", "convtranspose", "resize")  # measured: docs/spatial_ops.md
@@ -48,6 +49,9 @@ LEGACY_OPS = ("conv",)  # what a file written before --ops was rewritten with
 # has the two gather layouts only), measured against each other by tools/bench_ops.py
 OPS_FORMULATIONS = ("gather", "gather_nchw", "deformconv", "gridsample")
 LAYOUTS = ("auto", "nchw", "nhwc")  # of the image input (auto: read from the graph)
+# the family of a rectified Conv's form: exact (DeformConv / mix+sample), tiled (offsets held
+# constant over tiles, no DeformConv: geometry/tiles.py), or chosen per layer by cost
+FORMS = ("exact", "tiled", "auto")
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -123,6 +127,8 @@ class Settings:
     layout: str = "auto"  # the image input's: nchw, nhwc, or read from the graph
     mixed_max_ratio: float = DEFAULT_MIXED_MAX_RATIO  # "mix+sample" when O <= C * this
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
+    form: str = "exact"  # FORMS: exact, tiled, or per layer by cost (auto)
+    tile_tolerance: float = DEFAULT_TILE_TOLERANCE  # tiled: largest offset deviation (px)
     # not a knob: filled in by `checked`, so equal settings compare equal
     _checked: bool = field(default=False, repr=False, compare=False)
 
@@ -154,6 +160,9 @@ class Settings:
                 self.mixed_max_bytes, bool) and self.mixed_max_bytes >= 0):
             raise RectonnxError(f"mixed_max_bytes must be an integer >= 0, got "
                                 f"{self.mixed_max_bytes!r}")
+        if not (_number(self.tile_tolerance) and self.tile_tolerance >= 0):
+            raise RectonnxError(f"tile_tolerance must be a number >= 0 (input-feature pixels), "
+                                f"got {self.tile_tolerance!r}")
         crop = self.crop
         if crop is not None:
             if not (isinstance(crop, list | tuple) and len(crop) == 4 and all(
@@ -183,7 +192,9 @@ class Settings:
             upsample_anchor=_choice(self.upsample_anchor, UPSAMPLE_ANCHORS, "upsample_anchor"),
             ops_formulation=_choice(self.ops_formulation, OPS_FORMULATIONS, "ops_formulation"),
             layout=_choice(self.layout, LAYOUTS, "layout"),
-            mixed_max_ratio=float(self.mixed_max_ratio), _checked=True)
+            mixed_max_ratio=float(self.mixed_max_ratio),
+            form=_choice(self.form, FORMS, "form"), tile_tolerance=float(self.tile_tolerance),
+            _checked=True)
 
     def as_dict(self) -> dict:
         """The knobs as JSON-ready values (what the metadata and `--json` record)."""

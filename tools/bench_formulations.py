@@ -155,12 +155,145 @@ def pass_formulations(runs: int) -> None:
             + f"  |mix-DeformConv| {diff:.1e}  (the pass picks {choice})")
 
 
+# the tiled form's layers: C, O, k, stride, groups, dilation, H, W (the Conv's input): the
+# depthwise layers and stems of LRASPP-MobileNetV3 / PP-OCRv4 at 483x640, a dense 3x3, the
+# 3-channel 7x7 stem, PP-OCRv4's 96 -> 24 FPN conv
+TILED_SHAPES = [(3, 16, 3, 2, 1, 1, 483, 640), (16, 16, 3, 1, 16, 1, 242, 320),
+                (64, 64, 3, 2, 64, 1, 242, 320), (72, 72, 3, 1, 72, 1, 121, 160),
+                (72, 72, 5, 2, 72, 1, 121, 160), (120, 120, 5, 1, 120, 1, 61, 80),
+                (240, 240, 3, 2, 240, 1, 61, 80), (480, 480, 3, 1, 480, 1, 31, 40),
+                (960, 960, 5, 1, 960, 2, 31, 40), (64, 64, 3, 1, 1, 1, 242, 320),
+                (3, 64, 7, 2, 1, 1, 483, 640), (96, 24, 3, 1, 1, 1, 120, 160),
+                (256, 256, 3, 1, 1, 1, 61, 80)]
+TOLERANCES = (0.1, 0.25, 0.5, 1.0, 2.0)
+
+
+def tiled_formulations(runs: int, fit: bool) -> None:
+    """Each layer of TILED_SHAPES rewritten by rectonnx (WoodScape front camera resized to
+    the layer's input) as DeformConv, mix+sample where it applies, and the tiled form at
+    the tile sizes TOLERANCES give, timed interleaved against the Conv, 2 threads. With
+    `fit`, the cost model of rectonnx/geometry/forms.py is fitted to these timings
+    (non-negative least squares per formulation) and its coefficients printed, with each
+    layer's measured and predicted times."""
+    from scipy.optimize import nnls
+
+    import rectonnx
+    from rectonnx.geometry import forms
+
+    cam0 = rectonnx.load_camera(Path(__file__).resolve().parents[1] / "models_fixture"
+                                / "woodscape_front_FV.json")
+    samples = {f: [] for f in forms.FORMULATIONS}
+    so = ort.SessionOptions()
+    so.intra_op_num_threads, so.inter_op_num_threads, so.log_severity_level = 2, 1, 3
+    for c, o, k, st, g, d, h, w in TILED_SHAPES:
+        rng = np.random.default_rng(0)
+        wt = (rng.standard_normal((o, c // g, k, k)) / np.sqrt(c // g * k * k)).astype(
+            np.float32)
+        pad = d * (k - 1) // 2
+        graph = helper.make_graph(
+            [helper.make_node("Conv", ["x", "W"], ["y"], name="conv", kernel_shape=[k, k],
+                              pads=[pad] * 4, dilations=[d, d], strides=[st, st], group=g)],
+            "one", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, c, h, w])],
+            [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)],
+            [numpy_helper.from_array(wt, "W")])
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
+        cam = cam0.resized(w, h)
+        models = {"Conv": (model, None, 0)}
+        models["DeformConv"] = (rectonnx.rewrite(model, cam, mixed_max_ratio=0.0), None, 0)
+        ho, wo = (h + 2 * pad - d * (k - 1) - 1) // st + 1, (w + 2 * pad - d * (k - 1) - 1) // st + 1
+        shape = forms.LayerShape(c, o, g, (k, k), (st, st), (d, d), (h, w), (ho, wo))
+        if forms.mix_applies(shape, float("inf"), 2 ** 62):
+            models["mix+sample"] = (rectonnx.rewrite(model, cam, mixed_max_ratio=1e9,
+                                                     mixed_max_bytes=2 ** 62), None, 0)
+        seen = set()
+        for tol in TOLERANCES:
+            rep = rectonnx.Report()
+            m = rectonnx.rewrite(model, cam, form="tiled", tile_tolerance=tol, report=rep)
+            r = rep.layers[0]
+            if tuple(r.tile) in seen:
+                continue
+            seen.add(tuple(r.tile))
+            models[f"tiled {r.tile[0]}x{r.tile[1]}"] = (m, r, tol)
+        sess = {n: ort.InferenceSession(m.SerializeToString(), so,
+                                        providers=["CPUExecutionProvider"])
+                for n, (m, _, _) in models.items()}
+        x = rng.random((1, c, h, w), dtype=np.float32)
+        times = {n: [] for n in sess}
+        for se in sess.values():
+            se.run(None, {"x": x})
+        for _ in range(runs):
+            for n, se in sess.items():
+                t0 = time.perf_counter()
+                se.run(None, {"x": x})
+                times[n].append(time.perf_counter() - t0)
+        med = {n: 1e3 * float(np.median(v)) for n, v in times.items()}
+        line = []
+        for n in sess:
+            _, rep, tol = models[n]
+            extra = ""
+            if rep is not None:
+                plan = _plan_of(model, cam, tol)
+                samples["tiled"].append((forms.features("tiled", shape, plan), med[n]))
+                extra = f" [{rep.tiles} tiles, p99 {rep.tile_p99:.2f} px]"
+            elif n in samples:
+                samples[n].append((forms.features(n, shape), med[n]))
+            line.append(f"{n} {med[n]:.2f} ms ({med[n] / med['Conv']:.2f}x){extra}")
+        print(f"tiled: C{c} O{o} k{k} s{st} g{g} d{d} {h}x{w}: " + "  ".join(line), flush=True)
+    if not fit:
+        return
+    print("cost model (ms per unit), fitted by NNLS:")
+    coefs = {}
+    for f, rows in samples.items():
+        if not rows:
+            continue
+        names = list(rows[0][0])
+        a = np.array([[r[0][n] for n in names] for r in rows])
+        y = np.array([r[1] for r in rows])
+        scale = a.max(axis=0)
+        scale[scale == 0] = 1
+        x, _ = nnls(a / scale, y)
+        coefs[f] = {n: float(v / sc) for n, v, sc in zip(names, x, scale, strict=True)}
+        pred = a @ np.array([coefs[f][n] for n in names])
+        print(f"  {f}: " + ", ".join(f"{n} {v:.3e}" for n, v in coefs[f].items()))
+        print("    measured / predicted ms: " + "  ".join(
+            f"{m:.1f}/{p:.1f}" for m, p in zip(y, pred, strict=True)))
+    print("COSTS = " + repr({f: {n: float(f"{v:.4g}") for n, v in c.items()}
+                             for f, c in coefs.items()}))
+
+
+def _plan_of(model, cam, tol: float):
+    """The tile plan the pass used for the one layer of `model` (recomputed: the same
+    geometry, the same tolerance search)."""
+    from rectonnx.geometry.kernels import ConvGeometry, layer_offsets
+    from rectonnx.geometry.maps import AxisMap
+    from rectonnx.geometry.tiles import plan_tiles
+
+    node = model.graph.node[0]
+    a = {x.name: x for x in node.attribute}
+    k, st = tuple(a["kernel_shape"].ints), tuple(a["strides"].ints)
+    d, pads = tuple(a["dilations"].ints), tuple(a["pads"].ints)
+    wt = model.graph.initializer[0]
+    o, cg = wt.dims[0], wt.dims[1]
+    h, w = (x.dim_value for x in model.graph.input[0].type.tensor_type.shape.dim[2:])
+    ho = (h + pads[0] + pads[2] - d[0] * (k[0] - 1) - 1) // st[0] + 1
+    wo = (w + pads[1] + pads[3] - d[1] * (k[1] - 1) - 1) // st[1] + 1
+    geom = ConvGeometry(k, st, d, pads, (ho, wo), AxisMap(1.0, 0.0), AxisMap(1.0, 0.0))
+    lo = layer_offsets(cam, geom)
+    return plan_tiles(lo.dense(), k, d, o * cg, tol)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=7)
-    ap.add_argument("--only", choices=["ops", "pass"], default=None,
-                    help="only the standard-op formulations, or only rectonnx's own")
+    ap.add_argument("--only", choices=["ops", "pass", "tiled"], default=None,
+                    help="only the standard-op formulations, only rectonnx's own, or only "
+                         "the tiled form against DeformConv / mix+sample")
+    ap.add_argument("--fit", action="store_true",
+                    help="with --only tiled: fit the cost model of geometry/forms.py")
     args = ap.parse_args()
+    if args.only == "tiled":
+        tiled_formulations(args.runs, args.fit)
+        return
     if args.only != "ops":
         pass_formulations(args.runs)
     if args.only == "pass":

@@ -86,9 +86,17 @@ def _layer_table(layers, offsets: bool = True) -> str:
         row = (r.name, _xy(r.kernel), _xy(r.stride), _xy(r.dilation),
                _xy(r.input_scale) if any(r.input_scale) else "-",
                f"{r.max_offset:.2f}" if r.converted else "-",
-               r.formulation if r.converted else f"Conv ({r.reason})")
+               _formulation(r) if r.converted else f"Conv ({r.reason})")
         rows.append(row if offsets else row[:5] + row[6:])
     return _table(rows)
+
+
+def _formulation(r) -> str:
+    """The formulation column: a tiled layer with its tiles and the deviation reached."""
+    if r.formulation != "tiled":
+        return r.formulation
+    return (f"tiled {r.tile[0]}x{r.tile[1]} ({r.tiles} tiles, deviation p99 "
+            f"{r.tile_p99:.2f} / max {r.tile_deviation:.2f} px)")
 
 
 def _merge_table(merges) -> str:
@@ -155,6 +163,7 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
                         exclude=args.exclude, orientation=args.orientation, scale=args.scale,
                         report=report, ops=args.ops, min_offset=args.min_offset,
                         depthwise=not args.no_depthwise, layout=args.layout,
+                        form=args.form, tile_tolerance=args.tile_tolerance,
                         **_crop_up(args))
     for w in caught:
         if issubclass(w.category, RuntimeWarning):  # numpy arithmetic, not the user's concern

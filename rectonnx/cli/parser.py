@@ -8,6 +8,7 @@ import math
 from decimal import Decimal
 
 from ..errors import RectonnxError
+from ..geometry.tiles import DEFAULT_TILE_TOLERANCE
 from ..version import __version__
 from .commands import (
     EXIT_BAD_INPUT,
@@ -201,6 +202,18 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("--no-depthwise", action="store_true",
                     help="keep depthwise Convs as Convs (onnxruntime's DeformConv costs "
                          "10-40x a depthwise Conv); a speed setting, reported")
+    rw.add_argument("--form", choices=["exact", "tiled", "auto"], default="exact",
+                    help="the form of a rectified Conv: exact (DeformConv, or mix+sample; "
+                         "the default), tiled (offsets held constant over tiles of output "
+                         "pixels: ordinary grouped Convs, no DeformConv, an approximation "
+                         "within --tile-tolerance), or auto (per layer, the form a cost "
+                         "model fitted to onnxruntime timings predicts fastest)")
+    rw.add_argument("--tile-tolerance", type=_non_negative, default=DEFAULT_TILE_TOLERANCE,
+                    metavar="PX",
+                    help="tiled / auto: the offsets' deviation from the exact ones allowed "
+                         "at the 99th percentile of a layer's output pixels, in "
+                         "input-feature pixels (default %(default)g); the deviation reached "
+                         "is reported per layer")
     rw.add_argument("--json", action="store_true",
                     help="print a machine-readable summary on stdout "
                          "(docs/rewrite_summary.schema.json)")

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 import onnx_ir as ir
 
+from ..geometry.forms import LayerShape, mix_applies
 from ..geometry.kernels import LayerOffsets
 from .nodes import Window
 
@@ -94,14 +95,13 @@ def expand_to_batch(graph: ir.Graph, conv: ir.Node, off: ir.Value, chw: tuple[in
 
 def mixable(win: Window, wshape, group: int, in_hw, out_hw, max_ratio: float,
             max_bytes: int) -> bool:
-    """Whether "mix+sample" applies and is expected to win: group 1, stride 1, the output
-    the size of the input (the 1x1 DeformConv keeps the size), O <= C * max_ratio,
-    and the mixed tensor no larger than max_bytes."""
-    o, c, kh, kw = (int(v) for v in wshape)
-    if not (group == 1 and tuple(win.stride) == (1, 1) and in_hw is not None
-            and tuple(in_hw) == tuple(out_hw) and o <= c * max_ratio):
+    """Whether "mix+sample" applies and is expected to win (geometry.forms.mix_applies)."""
+    o, cg, kh, kw = (int(v) for v in wshape)
+    if in_hw is None:
         return False
-    return 4 * kh * kw * o * int(np.prod(out_hw)) <= max_bytes
+    return mix_applies(LayerShape(cg * group, o, group, (kh, kw), tuple(win.stride),
+                                  tuple(win.dilation), tuple(in_hw), tuple(out_hw)),
+                       max_ratio, max_bytes)
 
 
 def replace_conv_mixed(graph: ir.Graph, conv: ir.Node, offsets: ir.Value, win: Window,

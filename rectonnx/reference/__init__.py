@@ -22,6 +22,7 @@ from torchvision.ops import deform_conv2d
 
 from ..cameras import Camera
 from ..errors import RectonnxError
+from ..geometry.forms import LayerShape, choose_form
 from ..geometry.kernels import ConvGeometry, layer_offsets
 from ..geometry.maps import GLOBAL, IDENTITY, AxisMap, SpatialMap, Untraced, merge
 from ..geometry.windows import resize_axis, same_pads, window_shift
@@ -237,7 +238,9 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
     (settings.Settings, as an object and/or keywords): `include`/`exclude` are searched in
     module paths (functional calls: the fx node name), `ops` are the operator kinds
     rectified (pooling, ConvTranspose2d and nearest Upsample modules: see reference/ops.py),
-    `crop` and `up` change the camera as in `rewrite`.
+    `crop` and `up` change the camera as in `rewrite`; `form` / `tile_tolerance` hold the
+    offsets constant over the same tiles as the ONNX pass's tiled form (geometry/tiles.py),
+    executed as a DeformConv with those offsets (so the tiled Conv is checked against it).
     """
     settings = Settings.build(settings, **knobs)
     ops = settings.ops
@@ -252,6 +255,7 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
     maps = trace_module(gm)
 
     calls = 0
+    plans: dict = {}
     for node in list(gm.graph.nodes):
         if node.op != "call_module":
             continue
@@ -275,8 +279,19 @@ def rectify_module(module: nn.Module, camera: Camera, input_size: tuple[int, int
                             pads, (shape[2], shape[3]), AxisMap(m.y.scale, m.y.shift),
                             AxisMap(m.x.scale, m.x.shift))
         lo = layer_offsets(camera, geom, scale=settings.scale, orientation=settings.orientation)
+        offsets = lo.offsets
+        if settings.form != "exact":  # the same choice as the ONNX pass (geometry.forms)
+            in_shape = _shape(node.all_input_nodes[0])
+            choice = choose_form(
+                settings.form, settings.tile_tolerance, settings.mixed_max_ratio,
+                settings.mixed_max_bytes,
+                LayerShape(conv.in_channels, conv.out_channels, conv.groups, geom.kernel,
+                           geom.stride, geom.dilation, (in_shape[2], in_shape[3]),
+                           geom.out_size), lo.dense, plans, geom)
+            if choice.plan is not None:
+                offsets = choice.plan.field()
         new_name = f"rectconv_{calls}_{name.replace('.', '_')}"
-        gm.add_submodule(new_name, RectConv2d(conv, lo.offsets, pads))
+        gm.add_submodule(new_name, RectConv2d(conv, offsets, pads))
         node.target = new_name
         calls += 1
     # issue 10 hook: pooling / ConvTranspose2d / nearest Upsample forms, by module name

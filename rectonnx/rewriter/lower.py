@@ -16,6 +16,7 @@ import onnx_ir as ir
 
 from ..cameras import Camera
 from ..errors import RectonnxError
+from ..geometry.forms import LayerShape, choose_form
 from ..geometry.kernels import (
     INTERP_TOLERANCE,
     MAX_FIELD_BYTES,
@@ -32,18 +33,19 @@ from ..geometry.sampling import (
     upsample_offsets,
     upsample_sampling,
 )
+from ..geometry.tiles import MAX_TILED_BYTES, TilePlan
 from ..geometry.windows import nearest_upsample, pool_output_size
 from ..graph.emit import (
     batch_of,
     const_i64,
     expand_to_batch,
-    mixable,
     offsets_value,
     replace_conv,
     replace_conv_mixed,
     unique_name,
 )
 from ..graph.emit_ops import Builder, emit_transpose, emit_window
+from ..graph.emit_tiled import replace_conv_tiled
 from ..graph.nodes import (
     Shapes,
     attr_int,
@@ -71,6 +73,7 @@ class Context:
     offsets: dict[ConvGeometry, LayerOffsets] = field(default_factory=dict)
     values: dict[ConvGeometry, ir.Value] = field(default_factory=dict)
     batch_value: ir.Value | None = None
+    tiles: dict[tuple, TilePlan] = field(default_factory=dict)
 
     def layer_offsets(self, geom: ConvGeometry) -> LayerOffsets:
         if geom not in self.offsets:
@@ -139,6 +142,25 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
         entry.reason = f"offsets below min_offset ({lo.max_abs:.3g} < {s.min_offset:g} px)"
         return
     warn_capped(node, lo)
+    wshape = weight_shape(shapes, node.inputs[1])
+    group = node.attributes.get_int("group", 1)
+    in_hw = spatial_shape(shapes, node.inputs[0])
+    shape = LayerShape(int(wshape[1]) * group, int(wshape[0]), group, win.kernel, win.stride,
+                       win.dilation, in_hw, out_hw)
+    choice = choose_form(s.form, s.tile_tolerance, s.mixed_max_ratio, s.mixed_max_bytes,
+                         shape, lo.dense, ctx.tiles, geom)
+    entry.converted = True
+    entry.fallback = lo.fallback
+    entry.offsets_step = lo.step
+    entry.interp_error = lo.interp_error
+    entry.formulation, entry.form_reason = choice.formulation, choice.reason
+    if choice.formulation == "tiled":
+        plan = choice.plan
+        replace_conv_tiled(ctx.graph, node, plan, win, wshape, in_hw, ctx.taken)
+        entry.tile, entry.tiles = list(plan.tile), plan.tiles
+        entry.tile_deviation, entry.tile_p99 = plan.max_deviation, plan.p99_deviation
+        warn_tiles_capped(node, plan, s.tile_tolerance)
+        return
     if geom not in ctx.values:
         (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
         oname = unique_name(
@@ -156,20 +178,22 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
     elif batch != 1:
         off = expand_to_batch(home, node, off, chw, const_i64(
             ctx.graph, [batch], ctx.taken, "rectconv_batch"), ctx.taken)
-    wshape = weight_shape(shapes, node.inputs[1])
-    group = node.attributes.get_int("group", 1)
-    if mixable(win, wshape, group, spatial_shape(shapes, node.inputs[0]), out_hw,
-               s.mixed_max_ratio, s.mixed_max_bytes):
+    if choice.formulation == "mix+sample":
         replace_conv_mixed(home, node, off, win, wshape, ctx.taken)
-        entry.formulation = "mix+sample"
     else:
         replace_conv(home, node, off, win)
-        entry.formulation = "DeformConv"
-    entry.converted = True
-    entry.fallback = lo.fallback
     entry.offsets = ctx.values[geom].name
-    entry.offsets_step = lo.step
-    entry.interp_error = lo.interp_error
+
+
+def warn_tiles_capped(node: ir.Node, plan: TilePlan, tolerance: float) -> None:
+    """The warning of a tiled layer whose kernels' size bound kept its tiles larger than
+    the tile tolerance needs (geometry/tiles.py, `MAX_TILED_BYTES`)."""
+    if plan.capped:
+        warnings.warn(
+            f"{node.op_type} '{node.name}': tiles of {plan.tile[0]}x{plan.tile[1]} output "
+            f"pixels, the finest within the {MAX_TILED_BYTES >> 20} MiB bound on a layer's "
+            f"tiled kernels; offset deviation {plan.max_deviation:.3g} input-feature pixels, "
+            f"above the tile tolerance {tolerance:g} px", stacklevel=3)
 
 
 def lower_op(node: ir.Node, kind: str, m: SpatialMap, rec: OpReport, ctx: Context) -> None:

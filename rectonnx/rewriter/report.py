@@ -23,6 +23,11 @@ class LayerReport:
     offsets: str = ""
     offsets_step: int = 0  # output pixels between stored offset nodes (1 = dense)
     interp_error: float = 0.0  # measured interpolation error, input-feature pixels
+    form_reason: str = ""  # why this formulation (the `form` setting; auto: the costs)
+    tile: list[int] | None = None  # tiled: (th, tw) output pixels per tile
+    tiles: int = 0  # tiled: how many tiles
+    tile_deviation: float = 0.0  # tiled: largest deviation from the exact offsets (px)
+    tile_p99: float = 0.0  # tiled: its 99th percentile over output pixels
 
 
 @dataclass

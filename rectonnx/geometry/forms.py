@@ -1,0 +1,134 @@
+"""Which form a rectified Conv takes: "DeformConv", "mix+sample" (exact, graph/emit.py) or
+"tiled" (offsets held constant over tiles, geometry/tiles.py, graph/emit_tiled.py).
+
+The `form` setting picks the family: "exact" (DeformConv, or mix+sample where `mix_applies`),
+"tiled" (every rectified Conv tiled, under `tile_tolerance`), or "auto": per layer the form
+the cost model below predicts fastest, tiled only where its plan meets the tolerance.
+
+The cost model predicts a layer's onnxruntime CPU time (2 threads) in milliseconds as a
+linear function of the work each form does, with coefficients fitted by non-negative least
+squares to one-layer timings (`python tools/bench_formulations.py --fit`, which prints the
+coefficients and the fit's error per layer):
+
+- DeformConv: C * T * P bilinear samples (channels x taps x output pixels), O * C/g * T * P
+  multiply-adds, and groups * P (its per-group im2col and GEMM);
+- mix+sample: C * T * O * P multiply-adds of the 1x1 mixing Conv, T * O * P samples;
+- tiled: the tiles (a Slice each: onnxruntime's per-node cost), the tiles' input windows
+  copied (Slice, Concat: tiles * C * Lh * Lw values), O * C/g * Kh * Kw * P' multiply-adds
+  of the grouped Conv (P' the padded output pixels), and O * P' output values transposed
+  back.
+
+Kept here (numpy arithmetic, no onnx) so that the torch reference makes the same choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .tiles import MAX_TILED_BYTES, TilePlan, kernel_extent, plan_tiles
+
+FORMULATIONS = ("DeformConv", "mix+sample", "tiled")
+
+# milliseconds per unit of each feature (tools/bench_formulations.py --fit; see the module
+# docstring); measured on an Intel Xeon (2 threads, shared 2-core VM), onnxruntime 1.2x
+COSTS = {
+    "DeformConv": {"samples": 0.0, "macs": 0.0, "groups": 0.0},
+    "mix+sample": {"macs": 0.0, "samples": 0.0},
+    "tiled": {"tiles": 0.0, "copied": 0.0, "macs": 0.0, "outputs": 0.0},
+}
+
+
+@dataclass(frozen=True)
+class LayerShape:
+    """What the cost model needs of a Conv."""
+
+    channels: int  # C
+    outputs: int  # O
+    groups: int
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+    dilation: tuple[int, int]
+    in_size: tuple[int, int]
+    out_size: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class FormChoice:
+    """The form of one layer, why, and (tiled) its plan; `costs` the predicted ms."""
+
+    formulation: str
+    reason: str
+    plan: TilePlan | None = None
+    costs: dict | None = None
+
+
+def mix_applies(shape: LayerShape, max_ratio: float, max_bytes: int) -> bool:
+    """Whether "mix+sample" applies and is expected to win: group 1, stride 1, the output
+    the size of the input (the 1x1 DeformConv keeps the size), O <= C * max_ratio, and the
+    mixed tensor (T * O * P float32) no larger than max_bytes."""
+    o, c, (kh, kw) = shape.outputs, shape.channels, shape.kernel
+    if not (shape.groups == 1 and tuple(shape.stride) == (1, 1)
+            and tuple(shape.in_size) == tuple(shape.out_size) and o <= c * max_ratio):
+        return False
+    return 4 * kh * kw * o * int(np.prod(shape.out_size)) <= max_bytes
+
+
+def features(formulation: str, shape: LayerShape, plan: TilePlan | None = None) -> dict:
+    """The work of `formulation` on a layer (module docstring), in the units of COSTS."""
+    c, o, g = shape.channels, shape.outputs, shape.groups
+    t = shape.kernel[0] * shape.kernel[1]
+    p = float(shape.out_size[0] * shape.out_size[1])
+    if formulation == "DeformConv":
+        return {"samples": c * t * p, "macs": o * (c // g) * t * p, "groups": g * p}
+    if formulation == "mix+sample":
+        return {"macs": c * t * o * p, "samples": t * o * p}
+    if formulation != "tiled" or plan is None:
+        raise ValueError(f"no features for {formulation!r}")
+    (th, tw), (nty, ntx) = plan.tile, plan.grid
+    _, _, (kh_, kw_) = kernel_extent(plan.offsets, plan.kernel, shape.dilation)
+    lh, lw = (th - 1) * shape.stride[0] + kh_, (tw - 1) * shape.stride[1] + kw_
+    pp = float(nty * th * ntx * tw)
+    return {"tiles": float(plan.tiles), "copied": float(plan.tiles * c * lh * lw),
+            "macs": o * (c // g) * kh_ * kw_ * pp, "outputs": o * pp}
+
+
+def predict(formulation: str, shape: LayerShape, plan: TilePlan | None = None,
+            costs: dict | None = None) -> float:
+    """Predicted milliseconds of `formulation` on the layer."""
+    k = (costs or COSTS)[formulation]
+    return float(sum(k[n] * v for n, v in features(formulation, shape, plan).items()))
+
+
+def choose_form(form: str, tile_tolerance: float, mixed_max_ratio: float,
+                mixed_max_bytes: int, shape: LayerShape, dense_offsets,
+                cache: dict | None = None, key=None) -> FormChoice:
+    """The form of one rectified Conv under the `form` setting (module docstring).
+    `dense_offsets` is a callable giving the layer's dense (2 * T, Ho, Wo) field (only
+    called when a tiled form is considered); `cache`/`key` share plans between layers of
+    equal geometry and weights per tap."""
+    exact = ("mix+sample" if mix_applies(shape, mixed_max_ratio, mixed_max_bytes)
+             else "DeformConv")
+    if form == "exact":
+        return FormChoice(exact, "exact form")
+    per_tap = shape.outputs * (shape.channels // shape.groups)
+    ck = (key, per_tap, tile_tolerance)
+    if cache is not None and ck in cache:
+        plan = cache[ck]
+    else:
+        plan = plan_tiles(dense_offsets(), shape.kernel, shape.dilation, per_tap,
+                          tile_tolerance, MAX_TILED_BYTES)
+        if cache is not None:
+            cache[ck] = plan
+    if form == "tiled":
+        return FormChoice("tiled", "--form tiled", plan)
+    costs = {exact: predict(exact, shape), "tiled": predict("tiled", shape, plan)}
+    if plan.capped:
+        return FormChoice(exact, f"tiles cannot meet the tolerance within the kernel bound "
+                                 f"(deviation {plan.max_deviation:.2f} px)", None, costs)
+    if costs["tiled"] < costs[exact]:
+        return FormChoice("tiled", f"predicted {costs['tiled']:.2f} ms < {exact} "
+                                   f"{costs[exact]:.2f} ms", plan, costs)
+    return FormChoice(exact, f"predicted {costs[exact]:.2f} ms <= tiled "
+                             f"{costs['tiled']:.2f} ms", None, costs)

@@ -1,0 +1,118 @@
+"""Emitting the tiled form of a rectified Conv (geometry/tiles.py): the whole layer as one
+grouped Conv over tiles, with standard operators only (no DeformConv):
+
+  Slice every tile's input window with its halo (a Pad with zeros where it reaches past
+  the map: the border tiles only)
+  -> Concat along channels: (N, tiles * C, Lh, Lw), the tiles side by side
+  -> one Conv, group = tiles x groups, per-tile kernels (tiles * O, C / groups, Kh, Kw)
+     and the bias repeated per tile
+  -> Reshape / Transpose back to (N, O, nty * th, ntx * tw), Slice to (Ho, Wo) when the
+     border tiles were cut.
+
+Measured (onnxruntime's profiler, one layer): a Gather of the rows and one of the columns
+spent 5x the Conv's time in the column Gather (onnxruntime gathers the last axis element by
+element), one Pad of the whole input about the Conv's time; a Slice per tile row, Concat,
+a Slice per tile column, Concat and a Transpose (nty + ntx Slices instead of nty * ntx)
+took 1.1-2.6x the time of a Slice per tile and one Concat (interleaved A/B, 4 layers).
+
+The per-tile kernels are built in the graph from the Conv's own weight and the bilinear
+spreading B (tiles, T, Kh, Kw) (MatMul, Reshape, Transpose: folded into a constant when the
+session is created, as mix+sample's weights are), so the file stores B, not the kernels,
+when B is the smaller (T < O * C / groups, every ordinary layer). The batch axis is left to
+Reshape's 0 (a dynamic batch stays dynamic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx_ir as ir
+
+from ..geometry.tiles import TilePlan, spread, tiled_kernels
+from .emit_ops import Builder
+from .nodes import Window, const
+
+
+def replace_conv_tiled(graph: ir.Graph, conv: ir.Node, plan: TilePlan, win: Window,
+                       wshape, in_hw: tuple[int, int], taken: set[str]) -> None:
+    """Swap `conv` (in its own graph) for its tiled form under `plan`; initializers go to
+    `graph` (the main graph)."""
+    x, w = conv.inputs[0], conv.inputs[1]
+    bias = conv.inputs[2] if len(conv.inputs) > 2 else None
+    o, cg, kh, kw = (int(v) for v in wshape)
+    group = conv.attributes.get_int("group", 1)
+    c = cg * group
+    (sh, sw), (ho, wo), (th, tw) = win.stride, plan.out_size, plan.tile
+    nty, ntx = plan.grid
+    tiles = nty * ntx
+    b = Builder(graph, taken, conv.name or "conv")
+    spreading, r0, c0 = spread(plan, win.dilation)
+    kh_, kw_ = spreading.shape[2:]
+    lh, lw = (th - 1) * sh + kh_, (tw - 1) * sw + kw_
+    # every tile's input window: rows r[ty] ... r[ty] + lh - 1 and columns q[tx] ... q[tx] +
+    # lw - 1 of the input, zeros where they reach past it
+    rows = np.arange(nty) * th * sh - win.pads[0] + r0
+    cols = np.arange(ntx) * tw * sw - win.pads[1] + c0
+    axes = b.i64([2, 3], "spatial_axes")
+    windows = []
+    for ty in range(nty):
+        r, rr = int(rows[ty]), int(rows[ty]) + lh
+        for tx in range(ntx):
+            q, qq = int(cols[tx]), int(cols[tx]) + lw
+            y0, y1, x0, x1 = max(r, 0), min(rr, in_hw[0]), max(q, 0), min(qq, in_hw[1])
+            tag = f"tile_{ty}_{tx}"
+            v = b.op("Slice", [x, b.i64([y0, x0], f"{tag}_starts"),
+                               b.i64([y1, x1], f"{tag}_ends"), axes], what=tag)
+            pads = [y0 - r, x0 - q, rr - y1, qq - x1]
+            if any(pads):
+                v = b.op("Pad", [v, b.i64([0, 0, pads[0], pads[1], 0, 0, pads[2], pads[3]],
+                                          f"{tag}_pads")], {"mode": "constant"},
+                         what=f"{tag}_pad")
+            windows.append(v)
+    y = b.op("Concat", windows, {"axis": 1}, what="tiles_as_channels") \
+        if len(windows) > 1 else windows[0]
+    # the per-tile kernels (tiles * O, C / groups, Kh, Kw)
+    t = kh * kw
+    weight = const(w)
+    if t < o * cg or weight is None:
+        wt = b.op("Reshape", [w, b.i64([o * cg, t], "weight_taps_shape")],
+                  what="weight_taps")
+        spr = b.const(spreading.transpose(1, 0, 2, 3).reshape(t, tiles * kh_ * kw_)
+                      .astype(np.float32), "tile_spreading")
+        k = b.op("MatMul", [wt, spr], what="tile_kernels_flat")
+        k = b.op("Reshape", [k, b.i64([o, cg, tiles, kh_, kw_], "tile_kernels_5d_shape")],
+                 what="tile_kernels_5d")
+        k = b.op("Transpose", [k], {"perm": [2, 0, 1, 3, 4]}, what="tile_kernels_t")
+        k = b.op("Reshape", [k, b.i64([tiles * o, cg, kh_, kw_], "tile_kernels_shape")],
+                 what="tile_kernels")
+    else:
+        k = b.const(tiled_kernels(weight, plan, win.dilation).reshape(tiles * o, cg, kh_, kw_),
+                    "tile_kernels")
+    inputs = [y, k]
+    if bias is not None:
+        bv = const(bias)
+        inputs.append(b.const(np.tile(bv.astype(np.float32), tiles), "tile_bias")
+                      if bv is not None else
+                      b.op("Tile", [bias, b.i64([tiles], "tile_bias_repeats")],
+                           what="tile_bias"))
+    y = b.op("Conv", inputs, {"kernel_shape": [int(kh_), int(kw_)],
+                              "strides": [int(sh), int(sw)], "group": tiles * group},
+             what="tiled_conv")
+    y = b.op("Reshape", [y, b.i64([0, nty, ntx, o, th, tw], "out_6d_shape")], what="out_6d")
+    y = b.op("Transpose", [y], {"perm": [0, 3, 1, 4, 2, 5]}, what="out_nchw_6d")
+    y = b.op("Reshape", [y, b.i64([0, o, nty * th, ntx * tw], "out_shape")], what="out")
+    if (nty * th, ntx * tw) != (ho, wo):
+        y = b.op("Slice", [y, b.i64([0, 0], "out_starts"), b.i64([ho, wo], "out_ends"),
+                           b.i64([2, 3], "out_axes")], what="out_crop")
+    last = b.nodes[-1]
+    last.doc_string = (f"RectConv (tiled): was Conv '{conv.name}'; offsets held constant over "
+                       f"{nty}x{ntx} tiles of {th}x{tw} output pixels")
+    home = conv.graph
+    old = conv.outputs[0]
+    inputs = [v for v in conv.inputs if v is not None]
+    ir.convenience.replace_nodes_and_values(home, conv, [conv], b.nodes, [old], [y])
+    for v in inputs:  # the weight and bias, where now stored per tile
+        owner = v.graph
+        if v.is_initializer() and not v.uses() and owner is not None \
+                and v not in owner.inputs:
+            owner.initializers.pop(v.name, None)
+
