@@ -130,8 +130,10 @@ def op_entry(node: ir.Node, ctx: Context) -> OpReport:
                     (m.y.scale, m.x.scale) if isinstance(m, SpatialMap) else (0, 0), False)
 
 
-def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -> None:
-    """Rectify one Conv (DeformConv or mix+sample), or leave it for --min-offset."""
+def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context,
+               plans: dict | None = None) -> None:
+    """Rectify one Conv (DeformConv, mix+sample or tiled: geometry/forms.py), or leave it
+    for --min-offset. A tiled layer's plan goes into `plans` under the node's name."""
     s, shapes = ctx.settings, ctx.shapes
     win = window(node, shapes)
     out_hw = spatial_shape(shapes, node.outputs[0])
@@ -160,6 +162,8 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
         entry.tile, entry.tiles = list(plan.tile), plan.tiles
         entry.tile_deviation, entry.tile_p99 = plan.max_deviation, plan.p99_deviation
         warn_tiles_capped(node, plan, s.tile_tolerance)
+        if plans is not None:
+            plans[node.name] = plan
         return
     if geom not in ctx.values:
         (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation

@@ -68,6 +68,8 @@ class Report:
     settings: dict = field(default_factory=dict)
     ops: list[OpReport] = field(default_factory=list)  # pooling / ConvTranspose / Resize
     merges: list[MergeReport] = field(default_factory=list)  # misaligned merges only
+    # tiled layers' plans by node name (geometry.tiles.TilePlan), for `check`; not in --json
+    tile_plans: dict = field(default_factory=dict, repr=False)
 
     @property
     def converted(self) -> list[LayerReport]:

@@ -115,7 +115,7 @@ def rewrite(model: onnx.ModelProto | str | Path, camera: Camera, *,
         else:
             entry.reason = verdict.reason
     for node, plan, entry in convs:
-        lower_conv(node, plan.map, entry, ctx)
+        lower_conv(node, plan.map, entry, ctx, report.tile_plans)
     for node, plan, entry in others:
         lower_op(node, plan.kind, plan.map, entry, ctx)
 

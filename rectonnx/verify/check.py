@@ -12,7 +12,9 @@ Given the original model, the calibration and the rewritten model, five checks:
 4. per layer: every DeformConv's output in onnxruntime is compared with an independent
    execution of the same operation on the same input tensor, captured from the onnxruntime
    run: `deform_conv` below (numpy, float64) always, and torchvision's deform_conv2d where
-   torch is installed. The torch reference of the whole network (`reference.py`) needs the
+   torch is installed. A tiled layer (`form` tiled / auto) is compared in the same way with
+   a DeformConv of the original Conv's weights at its tile-constant offsets (the plan of the
+   reproduced rewrite). The torch reference of the whole network (`reference.py`) needs the
    torch module, which cannot be rebuilt from ONNX alone, so it is not used here.
 
 5. geometry: for a seeded sample of output locations of every DeformConv, the image pixels
@@ -40,7 +42,7 @@ from ..cameras import Camera
 from ..errors import RectonnxError
 from ..geometry.kernels import INTERP_TOLERANCE, POLE_MARGIN_DEG
 from ..geometry.maps import SpatialMap
-from ..geometry.windows import regular_taps
+from ..geometry.windows import regular_taps, same_pads
 from ..graph.nodes import window
 from ..graph.prepare import image_input_proto, image_layout, load_proto, prepare
 from ..graph.trace import trace
@@ -158,9 +160,11 @@ def _nested_deform_convs(graph: onnx.GraphProto, inside: bool = False) -> list[s
 
 def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
                 size: tuple[int, int], seed: int, layout: str,
-                say: Callable[[str], None]) -> dict[str, np.ndarray] | None:
+                say: Callable[[str], None], extra: list[str] = ()
+                ) -> dict[str, np.ndarray] | None:
     """3. Both models run on one seeded input; returns every tensor a DeformConv reads or
-    writes in the rewritten run (None when it did not run)."""
+    writes in the rewritten run, and the tensors named in `extra` (None when it did not
+    run)."""
     h, w = size
     inp = image_input_proto(out)
     others = [i.name for i in out.graph.input
@@ -182,6 +186,7 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
         for v in list(n.input) + list(n.output):
             if v and v not in inits and v not in capture:
                 capture.append(v)
+    capture += [v for v in extra if v not in capture and v not in inits]
     probe = onnx.ModelProto()
     probe.CopyFrom(out)
     have = {o.name for o in probe.graph.output}
@@ -224,8 +229,63 @@ def _end_to_end(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
     return vals
 
 
+def _tiled_convs(orig: onnx.ModelProto, report: Report) -> list[tuple]:
+    """The original model's Conv nodes that the reproduced rewrite tiled (main graph), with
+    their plans, weights and biases (the rewritten model stores them per tile)."""
+    plans = report.tile_plans
+    return [(n, plans[n.name], _const_array(orig, n.input[1]),
+             _const_array(orig, n.input[2]) if len(n.input) > 2 and n.input[2] else None)
+            for n in orig.graph.node if n.op_type == "Conv" and n.name in plans]
+
+
 def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarray],
-               tolerance: float, use_torch: bool, say: Callable[[str], None]) -> None:
+               tolerance: float, use_torch: bool, say: Callable[[str], None],
+               tiled: list = ()) -> None:
+    """4. Every DeformConv against the numpy (and torchvision) DeformConv, on the tensors
+    onnxruntime fed it; every tiled layer against the numpy DeformConv at its tile-constant
+    offsets."""
+    for n, plan, ww, bb in tiled:
+        say(f"tiled layer {n.name}")
+        y = vals.get(n.output[0])
+        xx = vals.get(n.input[0])
+        if y is None or xx is None:
+            res.items.append(CheckItem(n.name, "tiled Conv vs numpy DeformConv (max rel.)",
+                                       None, None, False, "its input or output was not "
+                                       "captured (the rewritten model lacks the tensor)"))
+            continue
+        a = _attrs(n)
+        strides, dil = tuple(a.get("strides", (1, 1))), tuple(a.get("dilations", (1, 1)))
+        auto = a.get("auto_pad", b"NOTSET")
+        auto = auto.decode() if isinstance(auto, bytes) else auto
+        pads = tuple(a.get("pads", (0, 0, 0, 0))) if auto in ("NOTSET", "VALID") else \
+            same_pads(auto, xx.shape[2:], ww.shape[2:], strides, dil)
+        off = np.broadcast_to(plan.field()[None], (xx.shape[0], *plan.field().shape))
+        ref = deform_conv(xx, ww, off, bb, strides=strides, pads=pads, dilations=dil,
+                          group=int(a.get("group", 1)), offset_group=1)
+        scale = float(np.abs(ref).max()) or 1.0
+        err = float(np.abs(y - ref).max() / scale)
+        res.items.append(CheckItem(n.name, "tiled Conv vs numpy DeformConv at its "
+                                   "tile-constant offsets (max rel.)", err, tolerance,
+                                   err <= tolerance))
+    _per_deform_conv(res, out, vals, tolerance, use_torch, say, bool(tiled))
+
+
+def _const_array(model: onnx.ModelProto, name: str) -> np.ndarray | None:
+    """An initializer's or a Constant node's value in `model`'s main graph."""
+    for t in model.graph.initializer:
+        if t.name == name:
+            return numpy_helper.to_array(t)
+    for n in model.graph.node:
+        if n.op_type == "Constant" and n.output[0] == name:
+            for at in n.attribute:
+                if at.name == "value":
+                    return numpy_helper.to_array(at.t)
+    return None
+
+
+def _per_deform_conv(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarray],
+                     tolerance: float, use_torch: bool, say: Callable[[str], None],
+                     any_tiled: bool) -> None:
     """4. Every DeformConv against the numpy (and torchvision) DeformConv, on the tensors
     onnxruntime fed it."""
     inits = {t.name: t for t in out.graph.initializer}
@@ -263,7 +323,7 @@ def _per_layer(res: CheckResult, out: onnx.ModelProto, vals: dict[str, np.ndarra
     for name in nested:  # a body's tensors cannot be graph outputs: end to end only
         res.items.append(CheckItem(name, "DeformConv inside an If / Loop body", None, None,
                                    True, "not captured per layer; checked end to end"))
-    if not deforms and not nested:
+    if not deforms and not nested and not any_tiled:
         res.items.append(CheckItem("layers", "rewritten model has DeformConv layers", 0, None,
                                    False, "no DeformConv found"))
 
@@ -468,8 +528,10 @@ def check(original: onnx.ModelProto | str | Path, camera: Camera,
     say("rewriting the original again")
     report = _reproduction(res, orig, out, camera, settings, size)
     layout = image_layout(ir.from_proto(out), settings.layout)
-    vals = _end_to_end(res, orig, out, size, seed, layout, say)
+    tiled = _tiled_convs(orig, report)
+    vals = _end_to_end(res, orig, out, size, seed, layout, say,
+                       [v for n, *_ in tiled for v in (n.input[0], n.output[0])])
     if vals is not None:
-        _per_layer(res, out, vals, tolerance, use_torch, say)
+        _per_layer(res, out, vals, tolerance, use_torch, say, tiled)
         _geometry(res, orig, out, camera, settings, size, vals, report, seed, say)
     return res

@@ -150,3 +150,27 @@ def test_auto_agrees_with_the_reference(exported, cam):
         want = rectify_module(_net(), cam, form="auto", ops="conv")(x).numpy()
     assert relative_error(run_ort(model, {"x": x.numpy()})[0], want) < TOL
     np.testing.assert_equal(len(conv), 4)
+
+
+def test_check_verifies_tiled_layers(exported, cam, tmp_path):
+    """`check` compares each tiled layer with a numpy DeformConv at its tile-constant
+    offsets and passes; a tiled kernel changed by 1 % of one tile fails it, naming the
+    layer."""
+    from rectonnx import check, load_camera
+    from rectonnx.files import save_model
+
+    model = rewrite(exported, cam.resized(W, H), form="tiled", tile_tolerance=0.5, ops="conv")
+    good = tmp_path / "good.onnx"
+    save_model(model, good)
+    raw = load_camera(WOODSCAPE)
+    res = check(exported, raw, str(good))
+    tiled = [i for i in res.items if i.what.startswith("tiled Conv")]
+    assert res.ok and len(tiled) == 4 and all(i.value < 1e-4 for i in tiled)
+    bad = onnx.load(good)
+    t = next(t for t in bad.graph.initializer if t.name.endswith("tile_spreading"))
+    arr = onnx.numpy_helper.to_array(t).copy()
+    arr[:, : arr.shape[1] // 7] *= 1.01
+    t.CopyFrom(onnx.numpy_helper.from_array(arr, t.name))
+    res = check(exported, raw, bad)
+    failed = [i for i in res.items if not i.ok and i.what.startswith("tiled Conv")]
+    assert not res.ok and len(failed) == 1
