@@ -19,6 +19,7 @@ layer into row bands would gain (a real split also computes halo rows).
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -175,8 +176,6 @@ def tiled_formulations(runs: int, fit: bool) -> None:
     `fit`, the cost model of rectonnx/geometry/forms.py is fitted to these timings
     (non-negative least squares per formulation) and its coefficients printed, with each
     layer's measured and predicted times."""
-    from scipy.optimize import nnls
-
     import rectonnx
     from rectonnx.geometry import forms
 
@@ -200,7 +199,8 @@ def tiled_formulations(runs: int, fit: bool) -> None:
         cam = cam0.resized(w, h)
         models = {"Conv": (model, None, 0)}
         models["DeformConv"] = (rectonnx.rewrite(model, cam, mixed_max_ratio=0.0), None, 0)
-        ho, wo = (h + 2 * pad - d * (k - 1) - 1) // st + 1, (w + 2 * pad - d * (k - 1) - 1) // st + 1
+        ho = (h + 2 * pad - d * (k - 1) - 1) // st + 1
+        wo = (w + 2 * pad - d * (k - 1) - 1) // st + 1
         shape = forms.LayerShape(c, o, g, (k, k), (st, st), (d, d), (h, w), (ho, wo))
         if forms.mix_applies(shape, float("inf"), 2 ** 62):
             models["mix+sample"] = (rectonnx.rewrite(model, cam, mixed_max_ratio=1e9,
@@ -241,24 +241,37 @@ def tiled_formulations(runs: int, fit: bool) -> None:
         print(f"tiled: C{c} O{o} k{k} s{st} g{g} d{d} {h}x{w}: " + "  ".join(line), flush=True)
     if not fit:
         return
-    print("cost model (ms per unit), fitted by NNLS:")
+    print("samples = " + json.dumps(samples))
+    print("cost model (ms per unit), fitted by NNLS on the relative errors:")
+    coefs = fit_costs(samples)
+    for f, rows in samples.items():
+        if not rows:
+            continue
+        pred = [sum(coefs[f][n] * v for n, v in r[0].items()) for r in rows]
+        print(f"  {f}: " + ", ".join(f"{n} {v:.3e}" for n, v in coefs[f].items()))
+        print("    measured / predicted ms: " + "  ".join(
+            f"{r[1]:.1f}/{p:.1f}" for r, p in zip(rows, pred, strict=True)))
+    print("COSTS = " + repr({f: {n: float(f"{v:.4g}") for n, v in c.items()}
+                             for f, c in coefs.items()}))
+
+
+def fit_costs(samples: dict) -> dict:
+    """Per formulation, the non-negative coefficients (ms per unit of each feature) that
+    minimise the squared relative errors of the predicted times: [(features, ms), ...]."""
+    from scipy.optimize import nnls
+
     coefs = {}
     for f, rows in samples.items():
         if not rows:
             continue
         names = list(rows[0][0])
-        a = np.array([[r[0][n] for n in names] for r in rows])
         y = np.array([r[1] for r in rows])
+        a = np.array([[r[0][n] for n in names] for r in rows]) / y[:, None]
         scale = a.max(axis=0)
         scale[scale == 0] = 1
-        x, _ = nnls(a / scale, y)
+        x, _ = nnls(a / scale, np.ones(len(y)))
         coefs[f] = {n: float(v / sc) for n, v, sc in zip(names, x, scale, strict=True)}
-        pred = a @ np.array([coefs[f][n] for n in names])
-        print(f"  {f}: " + ", ".join(f"{n} {v:.3e}" for n, v in coefs[f].items()))
-        print("    measured / predicted ms: " + "  ".join(
-            f"{m:.1f}/{p:.1f}" for m, p in zip(y, pred, strict=True)))
-    print("COSTS = " + repr({f: {n: float(f"{v:.4g}") for n, v in c.items()}
-                             for f, c in coefs.items()}))
+    return coefs
 
 
 def _plan_of(model, cam, tol: float):

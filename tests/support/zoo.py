@@ -273,11 +273,11 @@ NHWC = "_nhwc"  # a zoo name with this suffix: the same network, exported channe
 
 def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
         include: str | None = None, exclude: str | None = None,
-        check: bool = False) -> Result:
+        check: bool = False, **knobs) -> Result:
     """Build, export, rewrite, run in onnxruntime and compare with `rectify_module`; with
     `check`, also save the rewrite and run `rectonnx.check` on it (AssertionError if it
     fails). `name` + NHWC: the network exported channels-last, compared with the reference
-    of the NCHW network."""
+    of the NCHW network. `knobs`: further settings, given to both sides."""
     import onnxruntime as ort
 
     from rectonnx import Report, rewrite
@@ -300,7 +300,7 @@ def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
     t0 = time.perf_counter()
     report = Report()
     model = rewrite(str(path), camera, input_size=size, include=include, exclude=exclude,
-                    report=report)
+                    report=report, **knobs)
     t["rewrite"] = time.perf_counter() - t0
     if check:
         from rectonnx import check as check_model
@@ -320,7 +320,7 @@ def run(name: str, exporter: str, camera, size: tuple[int, int], workdir: Path,
     t0 = time.perf_counter()
     with torch.no_grad():
         ref_net = rectify_module(net, camera, input_size=size, include=include,
-                                 exclude=exclude).eval()
+                                 exclude=exclude, **knobs).eval()
         ref = ref_net(x)
         plain = net(x)
     t["torch"] = time.perf_counter() - t0
