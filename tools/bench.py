@@ -170,6 +170,10 @@ VARIANTS = {  # name: rewrite() settings
     "no-depthwise": {"depthwise": False},
     "conv-only,no-depthwise": {"ops": "conv", "depthwise": False},
     "deformconv-only": {"mixed_max_ratio": 0.0},  # every rectified Conv a plain DeformConv
+    "tiled": {"form": "tiled"},  # every rectified Conv tiled (default --tile-tolerance)
+    "auto": {"form": "auto"},  # per layer by the cost model (geometry/forms.py)
+    "tiled,conv-only": {"form": "tiled", "ops": "conv"},
+    "auto,conv-only": {"form": "auto", "ops": "conv"},
 }
 
 
@@ -264,9 +268,10 @@ def main() -> None:
               " file MB (orig -> new) | session peak MB (orig -> new) | rewrite s |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            mixed = r.get("formulations", {}).get("mix+sample", 0)
+            forms = r.get("formulations", {})
+            extra = ", ".join(f"{forms[f]} {f}" for f in ("mix+sample", "tiled") if forms.get(f))
             done = f"{r['converted']}/{r['total_conv']} Conv" + (
-                f" ({mixed} mix+sample)" if mixed else "") + (
+                f" ({extra})" if extra else "") + (
                 f" + {r['other_ops']} other" if r["other_ops"] else "")
             print(f"| {r['model']} | {r['size']} | {r['variant']} | {done} | "
                   f"{r['orig_ms']:.0f} | {r['rect_ms']:.0f} | {r['ratio']:.2f} | "

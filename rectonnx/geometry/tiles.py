@@ -18,8 +18,9 @@ sits where the exact field itself is not smooth (at the up/down poles, where the
 turns a full circle, and where it meets locations that kept the regular kernel, where it
 jumps), and no tile larger than one pixel meets a sub-pixel bound there (WoodScape front
 camera, LRASPP at 483x640: largest deviations of 0.4-6 px at 2x2 to 4x4 tiles, 99th
-percentiles 0.05-0.4 px). The largest is reported with the 99th percentile; each tile's offsets are the midrange of the field over the
-tile (per tap and axis), which minimises that largest deviation. The per-tile kernels the
+percentiles 0.05-0.4 px). The largest is reported with the 99th percentile. Each tile's
+offsets are the midrange of the field over the tile (per tap and axis), which minimises
+the tile's largest deviation. The per-tile kernels the
 session builds are bounded (`max_bytes`): where the tolerance needs more tiles than that,
 the finest grid within the bound is used and the plan is `capped` (its deviation above the
 tolerance, reported).

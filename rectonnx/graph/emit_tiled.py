@@ -40,7 +40,6 @@ def replace_conv_tiled(graph: ir.Graph, conv: ir.Node, plan: TilePlan, win: Wind
     bias = conv.inputs[2] if len(conv.inputs) > 2 else None
     o, cg, kh, kw = (int(v) for v in wshape)
     group = conv.attributes.get_int("group", 1)
-    c = cg * group
     (sh, sw), (ho, wo), (th, tw) = win.stride, plan.out_size, plan.tile
     nty, ntx = plan.grid
     tiles = nty * ntx
