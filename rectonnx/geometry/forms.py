@@ -11,8 +11,9 @@ squares to one-layer timings (`python tools/bench_formulations.py --fit`, which 
 coefficients and the fit's error per layer):
 
 - DeformConv: C * T * P bilinear samples (channels x taps x output pixels), O * C/g * T * P
-  multiply-adds, and groups * P (its per-group im2col and GEMM);
-- mix+sample: C * T * O * P multiply-adds of the 1x1 mixing Conv, T * O * P samples;
+  multiply-adds, groups * P (its per-group im2col and GEMM), and T * P (its sampling plan,
+  which the 3-channel stems spend most of their time on);
+- mix+sample: C * T * O * P multiply-adds of the 1x1 mixing Conv, T * O * P samples, T * P;
 - tiled: the tiles (a Slice each: onnxruntime's per-node cost), the tiles' input windows
   copied (Slice, Concat: tiles * C * Lh * Lw values), O * C/g * Kh * Kw * P' multiply-adds
   of the grouped Conv (P' the padded output pixels), and O * P' output values transposed
@@ -31,14 +32,16 @@ from .tiles import MAX_TILED_BYTES, TilePlan, kernel_extent, plan_tiles
 
 FORMULATIONS = ("DeformConv", "mix+sample", "tiled")
 
-# milliseconds per unit of each feature (tools/bench_formulations.py --fit; see the module
-# docstring); measured on an Intel Xeon (2 threads, shared 2-core VM), onnxruntime 1.2x
+# milliseconds per unit of each feature (tools/bench_formulations.py --only tiled --fit, 7
+# runs, 13 layers, 44 tiled variants), measured on this project's 2-core AMD EPYC VM (avx2,
+# no avx512), 2 threads, while other jobs loaded it (load average 5-6): predictions within
+# 0.5-2x of the measured times (the fit's own residuals, printed by --fit)
 COSTS = {
-    "DeformConv": {"samples": 0.0, "macs": 0.0, "groups": 0.0},
-    "mix+sample": {"macs": 0.0, "samples": 0.0},
-    "tiled": {"tiles": 0.0, "copied": 0.0, "macs": 0.0, "outputs": 0.0},
+    "DeformConv": {"samples": 5.592e-06, "macs": 8.328e-08, "groups": 7.188e-05,
+                   "plan": 0.0001201},
+    "mix+sample": {"macs": 1.484e-07, "samples": 0.0, "plan": 0.0003445},
+    "tiled": {"tiles": 0.02892, "copied": 1.433e-05, "macs": 4.166e-08, "outputs": 1.678e-05},
 }
-
 
 @dataclass(frozen=True)
 class LayerShape:
@@ -81,9 +84,10 @@ def features(formulation: str, shape: LayerShape, plan: TilePlan | None = None) 
     t = shape.kernel[0] * shape.kernel[1]
     p = float(shape.out_size[0] * shape.out_size[1])
     if formulation == "DeformConv":
-        return {"samples": c * t * p, "macs": o * (c // g) * t * p, "groups": g * p}
+        return {"samples": c * t * p, "macs": o * (c // g) * t * p, "groups": g * p,
+                "plan": t * p}
     if formulation == "mix+sample":
-        return {"macs": c * t * o * p, "samples": t * o * p}
+        return {"macs": c * t * o * p, "samples": t * o * p, "plan": t * p}
     if formulation != "tiled" or plan is None:
         raise ValueError(f"no features for {formulation!r}")
     (th, tw), (nty, ntx) = plan.tile, plan.grid

@@ -1,0 +1,76 @@
+"""The per-layer choice of form (rectonnx/geometry/forms.py): `exact` never computes a tile
+plan and keeps the pass's DeformConv / mix+sample rule; `tiled` always tiles; `auto` takes
+the form of the lowest predicted time, and never a tiled plan that the kernel bound capped;
+the prediction is the linear model of the features, which grow with the work they count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rectonnx.geometry import forms
+from rectonnx.geometry.tiles import plan_tiles
+
+STEM = forms.LayerShape(3, 16, 1, (3, 3), (2, 2), (1, 1), (121, 160), (61, 80))
+DENSE = forms.LayerShape(256, 256, 1, (3, 3), (1, 1), (1, 1), (61, 80), (61, 80))
+MIX = forms.LayerShape(256, 32, 1, (3, 3), (1, 1), (1, 1), (61, 80), (61, 80))
+
+
+def _field(shape: forms.LayerShape, amp: float = 0.3) -> np.ndarray:
+    ho, wo = shape.out_size
+    yy, xx = np.meshgrid(np.arange(ho) / ho, np.arange(wo) / wo, indexing="ij")
+    t = shape.kernel[0] * shape.kernel[1]
+    return np.stack([amp * np.sin(2 * yy + i) * np.cos(xx - i) for i in range(2 * t)])
+
+
+def _never():
+    raise AssertionError("the dense field was asked for")
+
+
+def test_exact_keeps_the_mix_rule_and_computes_no_plan():
+    assert forms.choose_form("exact", 0.25, 0.25, 2 ** 28, DENSE, _never).formulation == \
+        "DeformConv"
+    assert forms.choose_form("exact", 0.25, 0.25, 2 ** 28, MIX, _never).formulation == \
+        "mix+sample"
+
+
+def test_tiled_always_tiles_within_the_tolerance():
+    c = forms.choose_form("tiled", 0.25, 0.25, 2 ** 28, DENSE, lambda: _field(DENSE))
+    assert c.formulation == "tiled" and c.plan.p99_deviation <= 0.25
+
+
+@pytest.mark.parametrize("shape", [STEM, DENSE, MIX], ids=["stem", "dense", "mix"])
+@pytest.mark.parametrize("tolerance", [0.05, 1.0])
+def test_auto_takes_the_lowest_predicted_time(shape, tolerance):
+    c = forms.choose_form("auto", tolerance, 0.25, 2 ** 28, shape, lambda: _field(shape))
+    exact = "mix+sample" if forms.mix_applies(shape, 0.25, 2 ** 28) else "DeformConv"
+    plan = plan_tiles(_field(shape), shape.kernel, shape.dilation,
+                      shape.outputs * shape.channels // shape.groups, tolerance)
+    want = {exact: forms.predict(exact, shape), "tiled": forms.predict("tiled", shape, plan)}
+    assert c.costs == pytest.approx(want)
+    best = "tiled" if want["tiled"] < want[exact] and not plan.capped else exact
+    assert c.formulation == best and c.reason
+    assert (c.plan is not None) == (best == "tiled")
+
+
+def test_auto_refuses_a_capped_plan(monkeypatch):
+    monkeypatch.setattr(forms, "MAX_TILED_BYTES", 1000)
+    costs = {f: {n: 0.0 for n in k} for f, k in forms.COSTS.items()}
+    costs["DeformConv"]["samples"] = 1.0  # tiled would be "free"
+    monkeypatch.setattr(forms, "COSTS", costs)
+    c = forms.choose_form("auto", 0.01, 0.25, 2 ** 28, DENSE, lambda: _field(DENSE, 3.0))
+    assert c.formulation == "DeformConv" and "cannot meet the tolerance" in c.reason
+
+
+def test_features_grow_with_the_work():
+    """More tiles copy more and cost more; a larger map costs DeformConv more."""
+    f = _field(STEM, 1.0)
+    fine = plan_tiles(f, STEM.kernel, STEM.dilation, 48, 0.02)
+    coarse = plan_tiles(f, STEM.kernel, STEM.dilation, 48, 2.0)
+    assert fine.tiles > coarse.tiles
+    a, b = forms.features("tiled", STEM, fine), forms.features("tiled", STEM, coarse)
+    assert a["tiles"] > b["tiles"] and a["copied"] > b["copied"]
+    assert forms.predict("tiled", STEM, fine) > forms.predict("tiled", STEM, coarse)
+    big = forms.LayerShape(3, 16, 1, (3, 3), (2, 2), (1, 1), (242, 320), (121, 160))
+    assert forms.predict("DeformConv", big) > forms.predict("DeformConv", STEM)
