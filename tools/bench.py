@@ -177,6 +177,16 @@ VARIANTS = {  # name: rewrite() settings
 }
 
 
+def variant_settings(v: str) -> dict:
+    """A variant's rewrite() settings: a name of VARIANTS, optionally with ',tol=PX' (the
+    --tile-tolerance of a tiled / auto variant), e.g. 'auto,tol=1'."""
+    base, _, tol = v.partition(",tol=")
+    knobs = dict(VARIANTS[base])
+    if tol:
+        knobs["tile_tolerance"] = float(tol)
+    return knobs
+
+
 def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
               tmp: Path, variants: list[str]) -> list[dict]:
     """One model and size: the original and every variant's rewrite, timed interleaved in
@@ -196,7 +206,7 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
         report = rectonnx.Report()
         t0 = time.perf_counter()
         model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
-                                 **VARIANTS[v])
+                                 **variant_settings(v))
         t_rewrite = time.perf_counter() - t0
         dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
         onnx.save(model, str(dst))
@@ -250,7 +260,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--variants", default="default",
-                    help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS))
+                    help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS)
+                    + " (tiled / auto variants take ',tol=PX', the --tile-tolerance)")
     ap.add_argument("--markdown", action="store_true", help="print a README table")
     args = ap.parse_args()
     rows = []

@@ -37,7 +37,9 @@ import numpy as np
 from ..errors import RectonnxError
 
 DEFAULT_TILE_TOLERANCE = 0.25  # input-feature pixels (not yet priced by tools/accuracy)
-MAX_TILED_BYTES = 64 << 20  # the per-tile kernels of one layer, float32, as built
+# the per-tile kernels of one layer, float32, as the session builds them: at 64 MiB a tiled
+# PP-OCRv4 (480x640, --tile-tolerance 0.25) took 2.5 GB of session memory
+MAX_TILED_BYTES = 16 << 20
 TILE_SIZES = (64, 48, 32, 24, 16, 12, 8, 6, 4, 3, 2, 1)  # tried from the largest
 _SNAP = 1e-6  # a fractional position this close to an integer is that integer
 

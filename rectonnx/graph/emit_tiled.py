@@ -13,7 +13,11 @@ Measured (onnxruntime's profiler, one layer): a Gather of the rows and one of th
 spent 5x the Conv's time in the column Gather (onnxruntime gathers the last axis element by
 element), one Pad of the whole input about the Conv's time; a Slice per tile row, Concat,
 a Slice per tile column, Concat and a Transpose (nty + ntx Slices instead of nty * ntx)
-took 1.1-2.6x the time of a Slice per tile and one Concat (interleaved A/B, 4 layers).
+took 1.1-2.6x the time of a Slice per tile and one Concat (interleaved A/B, 4 layers);
+so did a fixed number of nodes (one frame for all tiles, the padded input reshaped into
+blocks of a tile's stride, each window a run of blocks cut by a Slice per block offset
+and a Concat): 1.0-2.9x on 4 of 5 layers, faster only on the 3-channel stem with 8667
+tiles (these A/B runs on the shared VM at load average 5-9).
 
 The per-tile kernels are built in the graph from the Conv's own weight and the bilinear
 spreading B (tiles, T, Kh, Kw) (MatMul, Reshape, Transpose: folded into a constant when the
