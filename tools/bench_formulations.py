@@ -1,6 +1,6 @@
 """Per-layer formulations of a rectified conv, timed in onnxruntime (CPU, 2 threads).
 
-    python tools/bench_formulations.py [--runs 7] [--only ops|pass]
+    python tools/bench_formulations.py [--runs 7] [--only ops|pass|tiled] [--fit]
 
 First rectonnx's own two formulations of a layer ("DeformConv" and "mix+sample", see
 rectonnx/graph/emit.py), made by the pass itself and timed against the Conv; then the
@@ -14,6 +14,11 @@ values). Printed: median ms and the ratio to Conv; and the largest difference be
 GridSample and DeformConv outputs (they compute the same thing). "DeformConv/4" is
 DeformConv on a quarter of the rows run four times: an upper bound on what splitting a
 layer into row bands would gain (a real split also computes halo rows).
+
+`--only tiled`: the tiled form (issue 16) of the depthwise layers, stems and dense layers of
+TILED_SHAPES at the tile sizes several tolerances give, against DeformConv and mix+sample;
+with `--fit`, the cost model of rectonnx/geometry/forms.py fitted to those timings (its
+COSTS are pasted from this output).
 """
 
 from __future__ import annotations

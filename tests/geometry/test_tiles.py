@@ -95,7 +95,7 @@ def test_tile_search_meets_its_tolerance_and_reports_the_deviation():
     """The chosen tile meets the tolerance at the 99th percentile, the next larger one
     tried does not, and the reported deviations are those of a direct computation."""
     k, (ho, wo) = (3, 3), (40, 52)
-    dense = _smooth_field(k, ho, wo, 3.0)
+    dense = _smooth_field(k, ho, wo, 0.3)
     sizes = (16, 8, 4, 2, 1)
     plan = plan_tiles(dense, k, (1, 1), 9, 0.1, sizes=sizes)
     th = plan.tile[0]
@@ -132,7 +132,7 @@ def test_coarser_tolerance_never_gives_smaller_tiles_and_zero_gives_exact():
 def test_size_bound_caps_the_tiles_and_says_so():
     k = (3, 3)
     dense = _smooth_field(k, 32, 32, 3.0)
-    free = plan_tiles(dense, k, (1, 1), 64, 0.01)
+    free = plan_tiles(dense, k, (1, 1), 64, 0.01, max_bytes=2 ** 40)
     bounded = plan_tiles(dense, k, (1, 1), 64, 0.01, max_bytes=200_000)
     assert not free.capped and bounded.capped
     assert bounded.tile[0] > free.tile[0] and bounded.p99_deviation > 0.01
