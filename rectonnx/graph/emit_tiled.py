@@ -1,8 +1,8 @@
 """Emitting the tiled form of a rectified Conv (geometry/tiles.py): the whole layer as one
 grouped Conv over tiles, with standard operators only (no DeformConv):
 
-  Slice every tile's input window with its halo (a Pad with zeros where it reaches past
-  the map: the border tiles only)
+  Pad (zeros, once, as far as the tiles' halos reach past the map), Slice every tile's
+  input window with its halo
   -> Concat along channels: (N, tiles * C, Lh, Lw), the tiles side by side
   -> one Conv, group = tiles x groups, per-tile kernels (tiles * O, C / groups, Kh, Kw)
      and the bias repeated per tile
@@ -52,25 +52,28 @@ def replace_conv_tiled(graph: ir.Graph, conv: ir.Node, plan: TilePlan, win: Wind
     kh_, kw_ = spreading.shape[2:]
     lh, lw = (th - 1) * sh + kh_, (tw - 1) * sw + kw_
     # every tile's input window: rows r[ty] ... r[ty] + lh - 1 and columns q[tx] ... q[tx] +
-    # lw - 1 of the input, zeros where they reach past it
+    # lw - 1 of the input, zeros where they reach past it (one Pad of the whole input: a
+    # Pad per border tile instead took 1.0-1.4x the time on 4 of 5 layers at 320-1240
+    # tiles, interleaved A/B; within +-10 % at 80-154 tiles)
     rows = np.arange(nty) * th * sh - win.pads[0] + r0
     cols = np.arange(ntx) * tw * sw - win.pads[1] + c0
     axes = b.i64([2, 3], "spatial_axes")
+    top, left = max(0, -int(rows.min())), max(0, -int(cols.min()))
+    bottom = max(0, int(rows.max()) + lh - in_hw[0])
+    right = max(0, int(cols.max()) + lw - in_hw[1])
+    src = x
+    if top or left or bottom or right:
+        src = b.op("Pad", [x, b.i64([0, 0, top, left, 0, 0, bottom, right], "tile_pads")],
+                   {"mode": "constant"}, what="tile_pad")
     windows = []
     for ty in range(nty):
-        r, rr = int(rows[ty]), int(rows[ty]) + lh
+        r = int(rows[ty]) + top
         for tx in range(ntx):
-            q, qq = int(cols[tx]), int(cols[tx]) + lw
-            y0, y1, x0, x1 = max(r, 0), min(rr, in_hw[0]), max(q, 0), min(qq, in_hw[1])
+            q = int(cols[tx]) + left
             tag = f"tile_{ty}_{tx}"
-            v = b.op("Slice", [x, b.i64([y0, x0], f"{tag}_starts"),
-                               b.i64([y1, x1], f"{tag}_ends"), axes], what=tag)
-            pads = [y0 - r, x0 - q, rr - y1, qq - x1]
-            if any(pads):
-                v = b.op("Pad", [v, b.i64([0, 0, pads[0], pads[1], 0, 0, pads[2], pads[3]],
-                                          f"{tag}_pads")], {"mode": "constant"},
-                         what=f"{tag}_pad")
-            windows.append(v)
+            windows.append(b.op("Slice", [src, b.i64([r, q], f"{tag}_starts"),
+                                          b.i64([r + lh, q + lw], f"{tag}_ends"), axes],
+                                what=tag))
     y = b.op("Concat", windows, {"axis": 1}, what="tiles_as_channels") \
         if len(windows) > 1 else windows[0]
     # the per-tile kernels (tiles * O, C / groups, Kh, Kw)

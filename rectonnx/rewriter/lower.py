@@ -161,6 +161,7 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context,
         replace_conv_tiled(ctx.graph, node, plan, win, wshape, in_hw, ctx.taken)
         entry.tile, entry.tiles = list(plan.tile), plan.tiles
         entry.tile_deviation, entry.tile_p99 = plan.max_deviation, plan.p99_deviation
+        entry.tile_capped = plan.capped
         warn_tiles_capped(node, plan, s.tile_tolerance)
         if plans is not None:
             plans[node.name] = plan

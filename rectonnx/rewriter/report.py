@@ -28,6 +28,7 @@ class LayerReport:
     tiles: int = 0  # tiled: how many tiles
     tile_deviation: float = 0.0  # tiled: largest deviation from the exact offsets (px)
     tile_p99: float = 0.0  # tiled: its 99th percentile over output pixels
+    tile_capped: bool = False  # tiled: the kernel size bound kept the tiles coarser
 
 
 @dataclass

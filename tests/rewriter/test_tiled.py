@@ -76,8 +76,10 @@ def test_tiled_model_equals_the_reference_with_tile_constant_offsets(exported, c
             assert relative_error(exact(x).numpy(), want) > 10 * TOL
     assert len(tiled) == 4 and all(r.formulation == "tiled" for r in tiled)
     assert tolerance < 1 or max(r.tile[0] for r in tiled) > 1
-    for r in tiled:
-        assert r.tiles >= 1 and r.tile_p99 <= tolerance and r.tile_deviation >= r.tile_p99
+    assert not all(r.tile_capped for r in tiled)
+    for r in tiled:  # the tolerance met, unless the kernel bound capped the tiles
+        assert r.tiles >= 1 and r.tile_deviation >= r.tile_p99
+        assert (r.tile_p99 <= tolerance) != r.tile_capped
         assert r.offsets == ""  # no offsets stored for a tiled layer
 
 
@@ -128,7 +130,8 @@ def test_cli_form_flags(exported, tmp_path, capsys):
     assert summary["settings"]["form"] == "tiled"
     assert summary["settings"]["tile_tolerance"] == 0.4
     layers = [r for r in summary["layers"] if r["converted"]]
-    assert all(r["formulation"] == "tiled" and r["tile_p99"] <= 0.4 for r in layers)
+    assert all(r["formulation"] == "tiled" and (r["tile_p99"] <= 0.4) != r["tile_capped"]
+               for r in layers)
     assert "tiled " in cap.err and "deviation p99" in cap.err
     assert "DeformConv" not in {n.op_type for n in onnx.load(out).graph.node}
     for bad in (["--form", "fast"], ["--tile-tolerance", "-1"]):
