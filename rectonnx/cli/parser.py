@@ -8,6 +8,7 @@ import math
 from decimal import Decimal
 
 from ..errors import RectonnxError
+from ..geometry.tiles import DEFAULT_TILE_TOLERANCE
 from ..version import __version__
 from .commands import (
     EXIT_BAD_INPUT,
@@ -242,9 +243,22 @@ def build_parser() -> argparse.ArgumentParser:
                          "unit by `rectonnx offsets` (Conv only: add --ops conv where the "
                          "model has other rectified operators)")
     rw.add_argument("--target", default="onnxruntime", metavar="RUNTIME",
-                    help="the runtime the model is for: onnxruntime (default), openvino, or "
+                    help="the runtime the model is for: onnxruntime (default), openvino, "
                          "tensorrt (symmetric DeformConv pads, an explicit Pad for the rest; "
-                         "no -inf constants, for FP16); recorded in the model")
+                         "no -inf constants, for FP16), or portable (no DeformConv: tiled "
+                         "Convs, Gather forms); recorded in the model")
+    rw.add_argument("--form", choices=["exact", "tiled", "auto"], default="exact",
+                    help="the form of a rectified Conv: exact (DeformConv, or mix+sample; "
+                         "the default), tiled (offsets held constant over tiles of output "
+                         "pixels: ordinary grouped Convs, no DeformConv, an approximation "
+                         "within --tile-tolerance), or auto (per layer, the form a cost "
+                         "model fitted to onnxruntime timings predicts fastest)")
+    rw.add_argument("--tile-tolerance", type=_non_negative, default=DEFAULT_TILE_TOLERANCE,
+                    metavar="PX",
+                    help="tiled / auto: the offsets' deviation from the exact ones allowed "
+                         "at the 99th percentile of a layer's output pixels, in "
+                         "input-feature pixels (default %(default)g); the deviation reached "
+                         "is reported per layer")
     rw.add_argument("--json", action="store_true",
                     help="print a machine-readable summary on stdout "
                          "(docs/rewrite_summary.schema.json)")

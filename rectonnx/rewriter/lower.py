@@ -21,6 +21,7 @@ import onnx_ir as ir
 
 from ..cameras import Camera
 from ..errors import RectonnxError
+from ..geometry.forms import LayerShape, choose_form
 from ..geometry.kernels import (
     INTERP_TOLERANCE,
     MAX_FIELD_BYTES,
@@ -37,12 +38,12 @@ from ..geometry.sampling import (
     upsample_offsets,
     upsample_sampling,
 )
+from ..geometry.tiles import MAX_TILED_BYTES, TilePlan
 from ..geometry.windows import nearest_upsample, pool_output_size
 from ..graph.emit import (
     batch_of,
     const_i64,
     expand_to_batch,
-    mixable,
     offsets_value,
     replace_conv,
     replace_conv_mixed,
@@ -51,6 +52,7 @@ from ..graph.emit import (
     unique_name,
 )
 from ..graph.emit_ops import Builder, emit_transpose, emit_window
+from ..graph.emit_tiled import replace_conv_tiled
 from ..graph.nodes import (
     Shapes,
     attr_int,
@@ -104,6 +106,7 @@ class Context:
     batch_value: ir.Value | None = None
     repeats: ir.Value | None = None  # a rig's [B / N, 1, 1, 1]
     fleet: list[FleetInput] = field(default_factory=list)
+    tiles: dict[tuple, TilePlan] = field(default_factory=dict)
 
     @property
     def camera(self) -> Camera:
@@ -210,8 +213,10 @@ def _batched(node: ir.Node, off: ir.Value, n: int, chw: tuple[int, ...], ctx: Co
     return off
 
 
-def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -> None:
-    """Rectify one Conv (DeformConv or mix+sample), or leave it for --min-offset."""
+def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context,
+               plans: dict | None = None) -> None:
+    """Rectify one Conv (DeformConv, mix+sample or tiled: geometry/forms.py), or leave it
+    for --min-offset. A tiled layer's plan goes into `plans` under the node's name."""
     s, shapes = ctx.settings, ctx.shapes
     win = window(node, shapes)
     out_hw = spatial_shape(shapes, node.outputs[0])
@@ -227,6 +232,38 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
         return
     for i, x in enumerate(los):
         warn_capped(node, x, i if len(los) > 1 else None)
+    wshape = weight_shape(shapes, node.inputs[1])
+    group = node.attributes.get_int("group", 1)
+    in_hw = spatial_shape(shapes, node.inputs[0])
+    shape = LayerShape(int(wshape[1]) * group, int(wshape[0]), group, win.kernel, win.stride,
+                       win.dilation, in_hw, out_hw)
+    form = s.form
+    if len(ctx.cameras) > 1 or s.offsets_input:  # the tiled form bakes one camera in
+        if form == "tiled":
+            raise RectonnxError(
+                "--form tiled bakes one camera's offsets into its kernels, so it cannot serve "
+                + ("a rig" if len(ctx.cameras) > 1 else "--offsets-input") +
+                "; use --form exact (or auto, which keeps the exact forms there)")
+        form = "exact"
+    choice = choose_form(form, s.tile_tolerance, s.mixed_max_ratio, s.mixed_max_bytes,
+                         shape, lo.dense, ctx.tiles, geom)
+    entry.converted = True
+    entry.fallback = max(x.fallback for x in los)
+    entry.offsets_step = min(x.step for x in los)
+    entry.interp_error = max(x.interp_error for x in los)
+    entry.formulation, entry.form_reason = choice.formulation, choice.reason
+    if form != s.form:
+        entry.form_reason += " (a rig or fleet model: exact forms only)"
+    if choice.formulation == "tiled":
+        plan = choice.plan
+        replace_conv_tiled(ctx.graph, node, plan, win, wshape, in_hw, ctx.taken)
+        entry.tile, entry.tiles = list(plan.tile), plan.tiles
+        entry.tile_deviation, entry.tile_p99 = plan.max_deviation, plan.p99_deviation
+        entry.tile_capped = plan.capped
+        warn_tiles_capped(node, plan, s.tile_tolerance)
+        if plans is not None:
+            plans[node.name] = plan
+        return
     if geom not in ctx.values:
         (kh, kw), (sh, sw), (dh, dw) = win.kernel, win.stride, win.dilation
         oname = unique_name(
@@ -242,21 +279,23 @@ def lower_conv(node: ir.Node, m: SpatialMap, entry: LayerReport, ctx: Context) -
     off, n = ctx.values[geom]
     off = _batched(node, off, n, (lo.coarse.shape[0], *lo.out_size), ctx)
     home = node.graph
-    wshape = weight_shape(shapes, node.inputs[1])
-    group = node.attributes.get_int("group", 1)
-    if mixable(win, wshape, group, spatial_shape(shapes, node.inputs[0]), out_hw,
-               s.mixed_max_ratio, s.mixed_max_bytes):
+    if choice.formulation == "mix+sample":
         replace_conv_mixed(home, node, off, win, wshape, ctx.taken)
-        entry.formulation = "mix+sample"
     else:
         replace_conv(home, node, off, win)
-        entry.formulation = "DeformConv"
-    entry.converted = True
-    entry.fallback = max(x.fallback for x in los)
     entry.offsets = ctx.values[geom][0].name
-    entry.offsets_step = min(x.step for x in los)
-    entry.interp_error = max(x.interp_error for x in los)
     entry.cameras = n
+
+
+def warn_tiles_capped(node: ir.Node, plan: TilePlan, tolerance: float) -> None:
+    """The warning of a tiled layer whose kernels' size bound kept its tiles larger than
+    the tile tolerance needs (geometry/tiles.py, `MAX_TILED_BYTES`)."""
+    if plan.capped:
+        warnings.warn(
+            f"{node.op_type} '{node.name}': tiles of {plan.tile[0]}x{plan.tile[1]} output "
+            f"pixels, the finest within the {MAX_TILED_BYTES >> 20} MiB bound on a layer's "
+            f"tiled kernels; offset deviation {plan.max_deviation:.3g} input-feature pixels, "
+            f"above the tile tolerance {tolerance:g} px", stacklevel=3)
 
 
 def lower_op(node: ir.Node, kind: str, m: SpatialMap, rec: OpReport, ctx: Context) -> None:

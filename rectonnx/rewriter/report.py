@@ -24,6 +24,12 @@ class LayerReport:
     offsets_step: int = 0  # output pixels between stored offset nodes (1 = dense)
     interp_error: float = 0.0  # measured interpolation error, input-feature pixels
     cameras: int = 0  # offset fields stored: 1, or one per camera of a rig (0: not converted)
+    form_reason: str = ""  # why this formulation (the `form` setting; auto: the costs)
+    tile: list[int] | None = None  # tiled: (th, tw) output pixels per tile
+    tiles: int = 0  # tiled: how many tiles
+    tile_deviation: float = 0.0  # tiled: largest deviation from the exact offsets (px)
+    tile_p99: float = 0.0  # tiled: its 99th percentile over output pixels
+    tile_capped: bool = False  # tiled: the kernel size bound kept the tiles coarser
 
 
 @dataclass
@@ -67,6 +73,8 @@ class Report:
     # --orientation auto: the measured rotation sensitivity and the choice (orientation.py);
     # None when the orientation was given
     orientation: dict | None = None
+    # tiled layers' plans by node name (geometry.tiles.TilePlan), for `check`; not in --json
+    tile_plans: dict = field(default_factory=dict, repr=False)
 
     @property
     def converted(self) -> list[LayerReport]:
