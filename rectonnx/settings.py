@@ -35,6 +35,7 @@ from .geometry.sampling import (
     TRANSPOSE_FORMS,
     UPSAMPLE_ANCHORS,
 )
+from .geometry.tiles import DEFAULT_TILE_TOLERANCE
 
 OP_KINDS = ("conv", "pool", "convtranspose", "resize")
 DEFAULT_OPS = ("conv", "convtranspose", "resize")  # measured: docs/spatial_ops.md
@@ -57,10 +58,17 @@ ORIENTATION_CHOICES = (*ORIENTATIONS, "auto")
 # (PP-OCRv4 at 480x640: 0.73x the default's time there, 1.31x in onnxruntime; mix+sample
 # kept: without it FCN-ResNet50 took 1.16x, PP-OCRv4 0.91x; tools/bench_targets.py).
 # tensorrt: the defaults with symmetric DeformConv pads and no -inf constants
-# (graph/targets.py). "portable" (no DeformConv) is issue 16's form, not built here.
-TARGETS = ("onnxruntime", "openvino", "tensorrt")
+# (graph/targets.py). portable: no DeformConv anywhere, for runtimes without it (TensorRT
+# < 10.1, TFLite / LiteRT, CoreML, most NPUs): Convs in the tiled form (an approximation
+# within tile_tolerance, geometry/tiles.py), pooling / Resize as Gather; ConvTranspose's
+# only form is a Gather already.
+TARGETS = ("onnxruntime", "openvino", "tensorrt", "portable")
 TARGET_FORMS: dict[str, dict[str, Any]] = {
-    "onnxruntime": {}, "openvino": {"ops_formulation": "gather_nchw"}, "tensorrt": {}}
+    "onnxruntime": {}, "openvino": {"ops_formulation": "gather_nchw"}, "tensorrt": {},
+    "portable": {"form": "tiled", "ops_formulation": "gather"}}
+# the family of a rectified Conv's form: exact (DeformConv / mix+sample), tiled (offsets held
+# constant over tiles, no DeformConv: geometry/tiles.py), or chosen per layer by cost
+FORMS = ("exact", "tiled", "auto")
 
 
 def parse_ops(ops: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -116,10 +124,6 @@ def _choice(v: Any, choices: tuple[str, ...], what: str) -> str:
 
 
 def _target(v: Any) -> str:
-    if v == "portable":
-        raise RectonnxError("target 'portable' (a model without DeformConv) is not built here: "
-                            "it is issue 16's DeformConv-free tiled form; choose one of "
-                            f"{', '.join(TARGETS)}")
     return _choice(v, TARGETS, "target")
 
 
@@ -146,6 +150,8 @@ class Settings:
     mixed_max_bytes: int = DEFAULT_MIXED_MAX_BYTES  # and its mixed tensor is no larger
     offsets_input: bool = False  # the Conv offsets as model inputs (a fleet model)
     target: str = "onnxruntime"  # the runtime it is for (TARGETS; build() sets its forms)
+    form: str = "exact"  # FORMS: exact, tiled, or per layer by cost (auto)
+    tile_tolerance: float = DEFAULT_TILE_TOLERANCE  # tiled: largest offset deviation (px)
     # not a knob: filled in by `checked`, so equal settings compare equal
     _checked: bool = field(default=False, repr=False, compare=False)
 
@@ -183,6 +189,9 @@ class Settings:
                 self.mixed_max_bytes, bool) and self.mixed_max_bytes >= 0):
             raise RectonnxError(f"mixed_max_bytes must be an integer >= 0, got "
                                 f"{self.mixed_max_bytes!r}")
+        if not (_number(self.tile_tolerance) and self.tile_tolerance >= 0):
+            raise RectonnxError(f"tile_tolerance must be a number >= 0 (input-feature pixels), "
+                                f"got {self.tile_tolerance!r}")
         crop = self.crop
         if crop is not None:
             if not (isinstance(crop, list | tuple) and len(crop) == 4 and all(
@@ -213,6 +222,7 @@ class Settings:
             ops_formulation=_choice(self.ops_formulation, OPS_FORMULATIONS, "ops_formulation"),
             layout=_choice(self.layout, LAYOUTS, "layout"),
             mixed_max_ratio=float(self.mixed_max_ratio), target=_target(self.target),
+            form=_choice(self.form, FORMS, "form"), tile_tolerance=float(self.tile_tolerance),
             _checked=True)
 
     def as_dict(self) -> dict:

@@ -170,7 +170,21 @@ VARIANTS = {  # name: rewrite() settings
     "no-depthwise": {"depthwise": False},
     "conv-only,no-depthwise": {"ops": "conv", "depthwise": False},
     "deformconv-only": {"mixed_max_ratio": 0.0},  # every rectified Conv a plain DeformConv
+    "tiled": {"form": "tiled"},  # every rectified Conv tiled (default --tile-tolerance)
+    "auto": {"form": "auto"},  # per layer by the cost model (geometry/forms.py)
+    "tiled,conv-only": {"form": "tiled", "ops": "conv"},
+    "auto,conv-only": {"form": "auto", "ops": "conv"},
 }
+
+
+def variant_settings(v: str) -> dict:
+    """A variant's rewrite() settings: a name of VARIANTS, optionally with ',tol=PX' (the
+    --tile-tolerance of a tiled / auto variant), e.g. 'auto,tol=1'."""
+    base, _, tol = v.partition(",tol=")
+    knobs = dict(VARIANTS[base])
+    if tol:
+        knobs["tile_tolerance"] = float(tol)
+    return knobs
 
 
 def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
@@ -192,7 +206,7 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
         report = rectonnx.Report()
         t0 = time.perf_counter()
         model = rectonnx.rewrite(str(src), cam, input_size=(h, w), report=report,
-                                 **VARIANTS[v])
+                                 **variant_settings(v))
         t_rewrite = time.perf_counter() - t0
         dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
         onnx.save(model, str(dst))
@@ -246,7 +260,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--variants", default="default",
-                    help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS))
+                    help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS)
+                    + " (tiled / auto variants take ',tol=PX', the --tile-tolerance)")
     ap.add_argument("--markdown", action="store_true", help="print a README table")
     args = ap.parse_args()
     rows = []
@@ -264,9 +279,10 @@ def main() -> None:
               " file MB (orig -> new) | session peak MB (orig -> new) | rewrite s |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            mixed = r.get("formulations", {}).get("mix+sample", 0)
+            forms = r.get("formulations", {})
+            extra = ", ".join(f"{forms[f]} {f}" for f in ("mix+sample", "tiled") if forms.get(f))
             done = f"{r['converted']}/{r['total_conv']} Conv" + (
-                f" ({mixed} mix+sample)" if mixed else "") + (
+                f" ({extra})" if extra else "") + (
                 f" + {r['other_ops']} other" if r["other_ops"] else "")
             print(f"| {r['model']} | {r['size']} | {r['variant']} | {done} | "
                   f"{r['orig_ms']:.0f} | {r['rect_ms']:.0f} | {r['ratio']:.2f} | "

@@ -88,13 +88,21 @@ def _layer_table(layers, offsets: bool = True) -> str:
         row = (r.name, _xy(r.kernel), _xy(r.stride), _xy(r.dilation),
                _xy(r.input_scale) if any(r.input_scale) else "-",
                f"{r.max_offset:.2f}" if r.converted else "-",
-               r.formulation if r.converted else f"Conv ({r.reason})")
+               _formulation(r) if r.converted else f"Conv ({r.reason})")
         row = row if offsets else row[:5] + row[6:]
         if rig:
             row += ("-" if not r.converted else "shared" if r.cameras == 1 else
                     f"{r.cameras} fields",)
         rows.append(row)
     return _table(rows)
+
+
+def _formulation(r) -> str:
+    """The formulation column: a tiled layer with its tiles and the deviation reached."""
+    if r.formulation != "tiled":
+        return r.formulation
+    return (f"tiled {r.tile[0]}x{r.tile[1]} ({r.tiles} tiles, deviation p99 "
+            f"{r.tile_p99:.2f} / max {r.tile_deviation:.2f} px)")
 
 
 def _orientation_line(o: dict | None) -> str | None:
@@ -214,6 +222,7 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
                         ops=args.ops, min_offset=args.min_offset,
                         depthwise=not args.no_depthwise, layout=args.layout,
                         offsets_input=args.offsets_input, target=args.target,
+                        form=args.form, tile_tolerance=args.tile_tolerance,
                         **_crop_up(args))
     for w in caught:
         if issubclass(w.category, RuntimeWarning):  # numpy arithmetic, not the user's concern

@@ -159,3 +159,16 @@ def test_a_camera_index_past_the_files_cameras_is_refused():
 
 def test_rig_model_is_valid_onnx(rig):
     onnx.checker.check_model(rewrite(MODEL, rig, input_size=SIZE), full_check=True)
+
+
+def test_the_tiled_form_cannot_serve_a_rig_or_a_fleet(rig, woodscape):
+    """Tiled kernels bake one camera's offsets in: --form tiled is refused for a rig and a
+    fleet model; auto keeps the exact forms there (and says so per layer)."""
+    with pytest.raises(RectonnxError, match="--form tiled bakes one camera's offsets.*a rig"):
+        rewrite(MODEL, rig, input_size=SIZE, form="tiled")
+    with pytest.raises(RectonnxError, match="cannot serve --offsets-input"):
+        rewrite(MODEL, woodscape, input_size=SIZE, form="tiled", offsets_input=True)
+    report = Report()
+    rewrite(MODEL, rig, input_size=SIZE, form="auto", report=report)
+    assert {r.formulation for r in report.converted} <= {"DeformConv", "mix+sample"}
+    assert all("exact forms only" in r.form_reason for r in report.converted)

@@ -107,16 +107,38 @@ def test_check_passes_on_a_tensorrt_rewrite(rewrites, woodscape, tmp_path):
     assert grids == {"same_conv", "conv3"}
 
 
-def test_unknown_and_portable_targets_are_refused():
-    with pytest.raises(RectonnxError, match="issue 16's DeformConv-free tiled form"):
-        Settings.build(target="portable")
+# what a portable model may contain besides the original's operators: the tiled Conv form
+# and the Gather forms of the other rectified operators (no DeformConv)
+PORTABLE_OPS = {"Conv", "Slice", "Pad", "Concat", "Reshape", "Transpose", "MatMul", "Tile",
+                "Gather", "Mul", "Add", "ReduceSum", "ReduceMax", "Flatten", "Unsqueeze"}
+
+
+def test_portable_target_has_no_deform_conv_and_checks(woodscape, tmp_path):
+    """--target portable: every rectified op in a tiled or Gather form, only the operators
+    named above added, and `check` passes (each tiled layer against a DeformConv at its
+    tile-constant offsets)."""
+    from rectonnx import check, save_model
+
+    orig, out = tmp_path / "m.onnx", tmp_path / "m_portable.onnx"
+    onnx.save(_model(), str(orig))
+    model = rewrite(str(orig), woodscape, input_size=(H, W), ops="all", target="portable")
+    ops = {n.op_type for n in model.graph.node}
+    assert "DeformConv" not in ops
+    assert ops - {n.op_type for n in _model().graph.node} <= PORTABLE_OPS, ops
+    save_model(model, out)
+    res = check(orig, woodscape, out, use_torch=False)
+    assert res.ok, [i for i in res.items if not i.ok]
+    assert res.settings["target"] == "portable" and res.settings["form"] == "tiled"
+
+
+def test_unknown_targets_are_refused():
     with pytest.raises(RectonnxError, match="target must be one of"):
         Settings.build(target="coreml")
 
 
 def test_target_on_the_command_line(tmp_path, capsys):
     """`rewrite --target tensorrt` records the target in the --json settings and the
-    per-layer table names the explicit Pad; `--target portable` is a one-line error, nothing
+    per-layer table names the explicit Pad; an unknown target is a one-line error, nothing
     written."""
     import json
 
@@ -132,11 +154,11 @@ def test_target_on_the_command_line(tmp_path, capsys):
     got = capsys.readouterr()
     assert json.loads(got.out)["settings"]["target"] == "tensorrt"
     assert "DeformConv + explicit Pad" in got.err
-    bad = tmp_path / "m_portable.onnx"
+    bad = tmp_path / "m_coreml.onnx"
     assert main(["rewrite", str(src), calib, str(bad), "--input-size", "64x48", "--target",
-                 "portable"]) == 2
+                 "coreml"]) == 2
     err = capsys.readouterr().err
-    assert "issue 16's DeformConv-free tiled form" in err and len(err.strip().splitlines()) == 1
+    assert "target must be one of" in err and len(err.strip().splitlines()) == 1
     assert not bad.exists()
 
 
