@@ -252,7 +252,8 @@ def cmd_rewrite(args: argparse.Namespace) -> int:
     if partial:
         worst = max(partial, key=lambda r: r.fallback)
         msg = (f"{len(partial)} rectified Conv layers keep the regular kernel at some output "
-               f"locations, whose taps have no ray in the calibration (most: {worst.fallback} "
+               f"locations, whose taps have no ray in the calibration (most: "
+               f"{worst.fallback:.2%} of the locations "
                f"in '{worst.name}')")
         _warn(args, msg)
         args.warnings.append(msg)
