@@ -37,6 +37,18 @@ SHAPES = [(3, 64, 7, 2, 1, 483, 640), (64, 64, 3, 1, 1, 242, 320),
           (64, 64, 5, 1, 64, 120, 160)]  # C, O, k, stride, groups, H, W
 
 
+
+def _interleaved(sess: dict, x, runs: int) -> dict[str, float]:
+    """Median ms of each session on `x`, `runs` rounds, the sessions interleaved in a round
+    (warmed up by the caller)."""
+    times = {n: [] for n in sess}
+    for _ in range(runs):
+        for n, se in sess.items():
+            t0 = time.perf_counter()
+            se.run(None, {"x": x})
+            times[n].append(time.perf_counter() - t0)
+    return {n: 1e3 * float(np.median(v)) for n, v in times.items()}
+
 def _taps(k, s, pad, ho, wo, off):
     oy, ox = np.meshgrid(np.arange(ho), np.arange(wo), indexing="ij")
     ti, tj = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
@@ -142,14 +154,8 @@ def pass_formulations(runs: int) -> None:
                                         providers=["CPUExecutionProvider"])
                 for n, m in models.items()}
         x = rng.random((1, c, h, w), dtype=np.float32)
-        outs = {n: se.run(None, {"x": x})[0] for n, se in sess.items()}
-        times = {n: [] for n in sess}
-        for _ in range(runs):
-            for n, se in sess.items():
-                t0 = time.perf_counter()
-                se.run(None, {"x": x})
-                times[n].append(time.perf_counter() - t0)
-        med = {n: 1e3 * float(np.median(v)) for n, v in times.items()}
+        outs = {n: se.run(None, {"x": x})[0] for n, se in sess.items()}  # also the warm-up
+        med = _interleaved(sess, x, runs)
         diff = np.abs(outs["mix+sample"] - outs["DeformConv"]).max() / np.abs(
             outs["DeformConv"]).max()
         defaults = Settings()
@@ -223,15 +229,9 @@ def tiled_formulations(runs: int, fit: bool) -> None:
                                         providers=["CPUExecutionProvider"])
                 for n, (m, _, _) in models.items()}
         x = rng.random((1, c, h, w), dtype=np.float32)
-        times = {n: [] for n in sess}
         for se in sess.values():
             se.run(None, {"x": x})
-        for _ in range(runs):
-            for n, se in sess.items():
-                t0 = time.perf_counter()
-                se.run(None, {"x": x})
-                times[n].append(time.perf_counter() - t0)
-        med = {n: 1e3 * float(np.median(v)) for n, v in times.items()}
+        med = _interleaved(sess, x, runs)
         line = []
         for n in sess:
             _, rep, tol = models[n]

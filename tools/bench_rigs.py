@@ -11,10 +11,10 @@ tests/support/rigs.py:
   (`offsets_input`, batch 1, the unit's arrays fed) against the constant rewrite (batch 1);
 - rewrite time of the rig against the 4 single rewrites; session memory is not measured here
   (tools/bench.py measures it per model);
-- `rectonnx offsets` (rewriter.fleet.unit_offsets) per unit, for --units calibrations (the
-  WoodScape lens with its up direction turned a little per unit), one process and a pool of
-  --threads processes, and what 100,000 units would take at that throughput (computed from
-  the measured rate, not measured).
+- `rectonnx offsets` (rewriter.fleet.unit_offsets; the model read once per process) per
+  unit, for --units calibrations (the WoodScape lens with its up direction turned a little
+  per unit), one process and a pool of --threads processes, and what 100,000 units would
+  take at that throughput (computed from the measured rate, not measured).
 Ratios are comparable only within one run.
 """
 
@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,24 +35,12 @@ sys.path.insert(0, str(ROOT))
 CALIB = ROOT.parent / "shared" / "calib" / "woodscape" / "front_FV.json"
 
 
-def cpu() -> str:
-    out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    name = next((ln.split(":", 1)[1].strip() for ln in out.splitlines()
-                 if ln.startswith("Model name")), "?")
-    flags = next((ln for ln in out.splitlines() if ln.startswith("Flags")), "")
-    isa = [f for f in ("avx2", "avx512f", "avx512_vnni", "amx_tile") if f" {f}" in flags]
-    return f"{name}; {', '.join(isa) or 'no avx2'}"
-
-
 def _session(model, threads: int):
-    import onnxruntime as ort
+    """tools/bench.py's session options, for a model in memory or on disk."""
+    from tools.bench import session
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.log_severity_level = 3
-    data = model.SerializeToString() if hasattr(model, "SerializeToString") else str(model)
-    return ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+    return session(str(model) if isinstance(model, Path) else model.SerializeToString(),
+                   threads)
 
 
 def _unit(i: int):
@@ -66,12 +53,20 @@ def _unit(i: int):
     return cam.with_up(turned(cam.up, *rng.uniform(-5, 5, 2)))
 
 
+_FLEET: dict = {}  # the fleet model, read once per process (only its metadata is used)
+
+
 def _offsets_of(args: tuple[str, int]) -> float:
+    """One unit's offsets, timed (the model read once per process, not per unit)."""
+    import onnx
+
     from rectonnx.rewriter.fleet import unit_offsets
 
     path, i = args
+    if path not in _FLEET:
+        _FLEET[path] = onnx.load(path, load_external_data=False)
     t0 = time.perf_counter()
-    unit_offsets(path, _unit(i))
+    unit_offsets(_FLEET[path], _unit(i))
     return time.perf_counter() - t0
 
 
@@ -175,7 +170,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--units", type=int, default=40)
     a = ap.parse_args()
-    print(f"CPU: {cpu()}\n")
+    from rectonnx.runtimes.bench import cpu_info, cpu_line
+
+    print(f"{cpu_line(cpu_info())}\n")
     with tempfile.TemporaryDirectory() as d:
         for name in a.models.split(","):
             print("\n".join(bench(name, a.runs, a.threads, a.units, Path(d))), flush=True)

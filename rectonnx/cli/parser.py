@@ -177,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show tracebacks for errors")
 
-    def camera_opts(sp: argparse.ArgumentParser, size: bool = True, rig: bool = False) -> None:
+    def camera_arg(sp: argparse.ArgumentParser, rig: bool = False) -> None:
         if rig:
             sp.add_argument("--camera", type=_index_or_all, default=0, metavar="INDEX|all",
                             help="camera index in each multi-camera calibration (default 0), "
@@ -186,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             sp.add_argument("--camera", type=_index, default=0, metavar="INDEX",
                             help="camera index in a multi-camera calibration (default 0)")
+
+    def camera_opts(sp: argparse.ArgumentParser, size: bool = True, rig: bool = False) -> None:
+        camera_arg(sp, rig)
         sp.add_argument("--crop", type=_crop, metavar="X,Y,W,H",
                         help="the network sees this crop of the calibrated image (recorded "
                              "in the rewritten model; check reads it from there)")
@@ -302,9 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the unit's calibration file(s) (a rig's, in order)")
     off.add_argument("-o", "--output", required=True, metavar="NPZ",
                      help="output .npz (written atomically)")
-    off.add_argument("--camera", type=_index_or_all, default=0, metavar="INDEX|all",
-                     help="camera index in each multi-camera calibration (default 0), or "
-                          "'all' for a rig")
+    camera_arg(off, rig=True)
     common(off)
     off.set_defaults(func=cmd_offsets, input_size=None)
 
@@ -384,8 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
                                          "write it in rectonnx's own JSON.")
     conv.add_argument("calib", help="calibration file (any supported format)")
     conv.add_argument("output", help="output JSON path, or - for stdout")
-    conv.add_argument("--camera", type=_index, default=0, metavar="INDEX",
-                      help="camera index in a multi-camera calibration (default 0)")
+    camera_arg(conv)
     common(conv)
     conv.set_defaults(func=cmd_calib_convert)
     cal.set_defaults(func=None, subparser=cal)
