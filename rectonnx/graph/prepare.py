@@ -40,6 +40,20 @@ _NO_FOLD = {"Constant", "RandomNormal", "RandomNormalLike", "RandomUniform",
             "Optional", "OptionalGetElement", "OptionalHasElement"}
 
 
+def read_proto(path: str | Path) -> onnx.ModelProto:
+    """The file's ModelProto without its external data, unvalidated (for its metadata and
+    inputs), with clear errors for what is not a readable ONNX model file."""
+    p = check_input_file(path, "ONNX model file")  # not found / not a regular file
+    try:
+        proto = onnx.load(str(p), load_external_data=False)
+    except Exception as e:  # protobuf raises several unrelated types on bad bytes
+        raise RectonnxError(f"{p}: not a readable ONNX model ({type(e).__name__}: "
+                            f"{str(e)[:120]})") from e
+    if not proto.HasField("graph") or not proto.opset_import:  # e.g. an empty file
+        raise RectonnxError(f"{p}: not an ONNX model (no graph or no opset import)")
+    return proto
+
+
 def load_model(model: onnx.ModelProto | ir.Model | str | Path) -> ir.Model:
     """The model as onnx-ir, its structure validated first (validate.py); a path loads its
     external data (lazily) from beside it."""
@@ -52,14 +66,8 @@ def load_model(model: onnx.ModelProto | ir.Model | str | Path) -> ir.Model:
             raise RectonnxError("model: not an ONNX model (no graph or no opset import)")
         validate_model(model)
         return ir.from_proto(model)
-    p = check_input_file(model, "ONNX model file")  # not found / not a regular file
-    try:
-        proto = onnx.load(str(p), load_external_data=False)
-    except Exception as e:  # protobuf raises several unrelated types on bad bytes
-        raise RectonnxError(f"{p}: not a readable ONNX model ({type(e).__name__}: "
-                            f"{str(e)[:120]})") from e
-    if not proto.HasField("graph") or not proto.opset_import:  # e.g. an empty file
-        raise RectonnxError(f"{p}: not an ONNX model (no graph or no opset import)")
+    p = Path(model)
+    proto = read_proto(p)
     validate_model(proto, str(p))
     del proto
     try:

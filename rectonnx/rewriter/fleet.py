@@ -30,6 +30,7 @@ from ..errors import RectonnxError
 from ..files import write_atomic
 from ..geometry.kernels import INTERP_TOLERANCE, ConvGeometry, layer_offsets
 from ..geometry.maps import AxisMap
+from ..graph.prepare import read_proto
 from ..paths import check_input_file
 from . import provenance
 from .run import FLEET_KEY, network_cameras
@@ -55,7 +56,14 @@ def fleet_spec(model: onnx.ModelProto, where: str = "model") -> dict:
                             "it with --offsets-input")
     try:
         spec = json.loads(meta[FLEET_KEY])
-        spec["key"], spec["inputs"][0]["input"]  # noqa: B018 - the fields exist
+        if not isinstance(spec["key"], str) or not spec["inputs"]:
+            raise ValueError("no key or no inputs")
+        for rec in spec["inputs"]:  # every field a unit's arrays are computed from
+            if not isinstance(rec["input"], str):
+                raise ValueError(f"input name {rec['input']!r}")
+            _geometry(rec)
+            if int(rec["step"]) < 1 or int(rec["cameras"]) < 1:
+                raise ValueError("step and cameras must be at least 1")
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise RectonnxError(f"{where}: metadata {FLEET_KEY} is not what rewrite writes "
                             f"({type(e).__name__}: {e})") from e
@@ -75,8 +83,7 @@ def unit_offsets(model: onnx.ModelProto | str | Path, camera: Camera | Sequence[
     (a rig model: its cameras in the rig's order); crop, up and input size come from the
     model's metadata, as for `check`."""
     where = "model" if isinstance(model, onnx.ModelProto) else str(model)
-    proto = model if isinstance(model, onnx.ModelProto) else \
-        onnx.load(str(model), load_external_data=False)
+    proto = model if isinstance(model, onnx.ModelProto) else read_proto(model)
     spec = fleet_spec(proto, where)
     settings, size, _ = provenance.read(proto, where)
     cams = network_cameras(camera, settings, size)
@@ -119,8 +126,7 @@ def load_unit(path: str | Path, model: onnx.ModelProto | str | Path) -> dict[str
     """A unit file's arrays, checked against the fleet model they are fed to: the same key
     (model, settings, size), the same inputs, the same shapes."""
     where = "model" if isinstance(model, onnx.ModelProto) else str(model)
-    proto = model if isinstance(model, onnx.ModelProto) else \
-        onnx.load(str(model), load_external_data=False)
+    proto = model if isinstance(model, onnx.ModelProto) else read_proto(model)
     spec = fleet_spec(proto, where)
     check_input_file(path, "unit file")
     try:

@@ -153,3 +153,22 @@ def test_rig_and_fleet_models_run_in_openvino(rig_files, tmp_path, capsys):
     code, _, err = run_cli(capsys, "check", MODEL, rig_files[1], fleet, "--runtime",
                            "openvino")
     assert code == 0 and "openvino vs onnxruntime" in err, err
+
+
+@pytest.mark.parametrize("fleet_meta", ['{"key": 5, "inputs": [{"input": 3}]}', "not json",
+                                        '{"key": "k", "inputs": [{"input": "a", "step": 0}]}'])
+def test_offsets_of_a_tampered_or_foreign_file_is_one_line(fleet_meta, tmp_path, capsys):
+    """A fleet model whose rectonnx.fleet metadata was edited, or a calibration given as
+    the model: exit 2 with one line naming the file, never an internal error (exit 3)."""
+    fleet = tmp_path / "fleet.onnx"
+    assert run_cli(capsys, "rewrite", MODEL, FRONT, fleet, "--offsets-input", "--input-size",
+                   SIZE)[0] == 0
+    m = onnx.load(str(fleet))
+    next(p for p in m.metadata_props if p.key == "rectonnx.fleet").value = fleet_meta
+    onnx.save(m, str(fleet))
+    out = tmp_path / "u.npz"
+    code, _, err = run_cli(capsys, "offsets", fleet, FRONT, "-o", out)
+    assert code == 2 and "metadata rectonnx.fleet is not what rewrite writes" in err, err
+    code, _, err = run_cli(capsys, "offsets", FRONT, FRONT, "-o", out)
+    assert code == 2 and "not a readable ONNX model" in err and len(err.splitlines()) == 1
+    assert not out.exists()
