@@ -308,6 +308,69 @@ def field_at(camera: Camera, geom: ConvGeometry, oy: np.ndarray, ox: np.ndarray,
     return off, valid
 
 
+def read_tap_offsets(camera: Camera, geom: ConvGeometry, tap_y: np.ndarray, tap_x: np.ndarray,
+                     scale: float = 1.0, orientation: str = "up"
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (2, Ho, Wo) float64 of ONE tap per output, tap (tap_y[i], tap_x[j]) of output
+    (i, j)'s kernel, on a stride-1, dilation-1 geometry, and where it was rectified (Ho, Wo).
+
+    What a nearest upsample reads (sampling.upsample_offsets): of its K x K kernel of fine
+    pixels each output reads one tap, so field_at's K^2 taps per output (dense: the field of
+    a 15x15 kernel is not smooth enough to interpolate) would be computed to use one. The
+    value is field_at's for that tap (the same tangent plane, basis and scale s from the
+    corner taps), evaluated dense, exactly, from the rays of the output lattice itself: at
+    stride 1 the regular taps of output o are the lattice points o - pad + (i, j), so all
+    kernels need (Ho + K - 1)(Wo + K - 1) unprojections, and one projection per output.
+    Rectified where the centre, its basis and every regular tap are valid (each within 90
+    degrees of the centre ray, as for a Conv) and the read tap's grid point projects; the
+    other grid points are not projected, since nothing reads them."""
+    kh, kw = geom.kernel
+    if tuple(geom.stride) != (1, 1) or tuple(geom.dilation) != (1, 1):
+        raise RectonnxError("read_tap_offsets: a stride-1, dilation-1 geometry only")
+    ho, wo = geom.out_size
+    sy, sx = geom.map_y.scale, geom.map_x.scale
+    ly = np.arange(ho + kh - 1, dtype=np.float64) - geom.pads[0]
+    lx = np.arange(wo + kw - 1, dtype=np.float64) - geom.pads[1]
+    lgx, lgy = np.meshgrid(lx, ly)
+    lattice, valid_l = camera.unproject(np.stack([sx * lgx + geom.map_x.shift,
+                                                  sy * lgy + geom.map_y.shift], -1))
+    gx, gy, uv = _centres(geom, np.arange(ho), np.arange(wo))
+    c, valid_c = camera.unproject(uv)
+    ex, ey, ok_b = _basis(camera, uv, c, orientation, (sy, sx))
+    valid = valid_c & ok_b
+    for i in range(kh):
+        for j in range(kw):
+            r = lattice[i:i + ho, j:j + wo]
+            valid &= valid_l[i:i + ho, j:j + wo] & (np.sum(r * c, axis=-1) > 1e-9)
+
+    def plane(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        r = lattice[i:i + ho, j:j + wo]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p = r / np.sum(r * c, axis=-1)[..., None]
+        return np.sum(p * ex, axis=-1), np.sum(p * ey, axis=-1)
+
+    per_px = []
+    if kw > 1:  # the mean width of the first and last tap rows, as _sample_chunk
+        w = [np.hypot(*(np.subtract(plane(i, kw - 1), plane(i, 0)))) for i in (0, kh - 1)]
+        per_px.append((w[0] + w[1]) / 2 / abs((kw - 1) * sx))
+    if kh > 1:
+        h = [np.hypot(*(np.subtract(plane(kh - 1, j), plane(0, j)))) for j in (0, kw - 1)]
+        per_px.append((h[0] + h[1]) / 2 / abs((kh - 1) * sy))
+    ry = (np.asarray(tap_y, dtype=np.float64) - (kh - 1) / 2) * sy
+    rx = (np.asarray(tap_x, dtype=np.float64) - (kw - 1) / 2) * sx
+    reg = uv + np.stack(np.broadcast_arrays(rx[None, :], ry[:, None]), -1)
+    if not per_px:  # 1x1: nothing to rectify
+        return np.zeros((2, ho, wo)), np.zeros((ho, wo), bool)
+    s = scale * np.mean(per_px, axis=0)
+    grid = c + s[..., None] * (rx[None, :, None] * ex + ry[:, None, None] * ey)
+    pts, valid_p = camera.project(grid)
+    valid &= valid_p & np.isfinite(s)
+    pts = np.where(valid[..., None], pts, reg)
+    dx = (pts[..., 0] - reg[..., 0]) / sx
+    dy = (pts[..., 1] - reg[..., 1]) / sy
+    return np.where(valid, np.stack([dy, dx]), 0.0), valid
+
+
 def _nodes(n: int, step: int) -> np.ndarray:
     return np.linspace(0.0, n - 1, -(-(n - 1) // step) + 1) if n > 1 else np.zeros(1)
 

@@ -51,7 +51,7 @@ import numpy as np
 
 from ..cameras import Camera
 from ..errors import RectonnxError
-from .kernels import ConvGeometry, layer_offsets
+from .kernels import ConvGeometry, read_tap_offsets
 from .maps import SpatialMap
 from .windows import regular_taps
 
@@ -171,23 +171,10 @@ def upsample_kernel(factor: int, a: float, b: float, source: np.ndarray,
     return k, (k - 1) / 2 - c * factor, c
 
 
-def upsample_sampling(offsets: np.ndarray | None, factors: tuple[int, int],
-                      sources: tuple[np.ndarray, np.ndarray],
-                      maps: tuple[tuple[float, float], tuple[float, float]],
-                      in_hw: tuple[int, int], anchor: str = "grid") -> WindowSampling:
-    """The rectified nearest upsample by integer `factors` (sy, sx).
-
-    `sources` are the coarse indices n(o) each output row / column reads (per axis), `maps`
-    the (a, b) of the output's grid, coarse a * o + b (trace.resize_axis), `offsets` the
-    RectConv offsets of `upsample_offsets` (None: the original operator). Output o reads the
-    coarse map bilinearly at n(o) moved by the offset of the tap that n(o) is of o's kernel:
-    the displacement n(o) - anchor(o) carried through the camera. Outputs whose n(o) is
-    not such a tap (a block clipped at the border) read n(o) unchanged; where that is more
-    than a quarter of the rows or columns (no block structure, e.g. align_corners),
-    RectonnxError.
-    """
-    ho, wo = len(sources[0]), len(sources[1])
-    taps, on, kernels = [], [], []
+def _read_taps(factors, sources, maps, anchor):
+    """Per axis: the kernel size K, its pad, and the tap index each output reads (and
+    whether it reads a tap at all: a block clipped at the border does not)."""
+    taps, on, kernels, pads = [], [], [], []
     for n, (a, b), s in zip(sources, maps, factors, strict=True):
         k, pad, c = upsample_kernel(s, a, b, n, anchor)
         o = np.arange(len(n), dtype=np.float64)
@@ -200,35 +187,67 @@ def upsample_sampling(offsets: np.ndarray | None, factors: tuple[int, int],
         taps.append(j.astype(np.int64))
         on.append(ok)
         kernels.append(k)
+        pads.append(pad)
+    return taps, on, kernels, pads
+
+
+def upsample_sampling(offsets: np.ndarray | None, factors: tuple[int, int],
+                      sources: tuple[np.ndarray, np.ndarray],
+                      maps: tuple[tuple[float, float], tuple[float, float]],
+                      in_hw: tuple[int, int], anchor: str = "grid") -> WindowSampling:
+    """The rectified nearest upsample by integer `factors` (sy, sx).
+
+    `sources` are the coarse indices n(o) each output row / column reads (per axis), `maps`
+    the (a, b) of the output's grid, coarse a * o + b (trace.resize_axis), `offsets` the
+    (2, Ho, Wo) displacement of the pixel each output reads, fine pixels (`upsample_offsets`'
+    `read`; None: the original operator). Output o reads the coarse map bilinearly at n(o)
+    moved by the offset of the tap that n(o) is of o's kernel: the displacement n(o) -
+    anchor(o) carried through the camera. Outputs whose n(o) is not such a tap (a block
+    clipped at the border) read n(o) unchanged; where that is more than a quarter of the
+    rows or columns (no block structure, e.g. align_corners), RectonnxError.
+    """
+    ho, wo = len(sources[0]), len(sources[1])
+    _, on, _, _ = _read_taps(factors, sources, maps, anchor)
     (ay, _), (ax, _) = maps
     ny, nx = np.meshgrid(sources[0], sources[1], indexing="ij")
     pos = np.stack([ny, nx], -1).astype(np.float64)
     if offsets is not None:
-        t = taps[0][:, None] * kernels[1] + taps[1][None, :]
-        off = np.asarray(offsets, dtype=np.float64).reshape(kernels[0] * kernels[1], 2, ho, wo)
-        yy, xx = np.meshgrid(np.arange(ho), np.arange(wo), indexing="ij")
+        off = np.asarray(offsets, dtype=np.float64).reshape(2, ho, wo)
         keep = on[0][:, None] & on[1][None, :]
         # n(o) is that tap's regular place (a = 1 / s coarse pixels per fine pixel)
-        pos[..., 0] += np.where(keep, ay * off[t, 0, yy, xx], 0.0)
-        pos[..., 1] += np.where(keep, ax * off[t, 1, yy, xx], 0.0)
+        pos[..., 0] += np.where(keep, ay * off[0], 0.0)
+        pos[..., 1] += np.where(keep, ax * off[1], 0.0)
     return WindowSampling("copy", pos[None], np.ones((1, ho, wo), np.float32), tuple(in_hw))
+
+
+@dataclass(frozen=True)
+class ReadOffsets:
+    """The RectConv displacement of the pixel each output of a nearest upsample reads:
+    `read` (2, Ho, Wo) float64, (dy, dx) fine pixels, 0 where the kernel kept its regular
+    shape (`fallback`: their share) or the output reads no tap."""
+
+    read: np.ndarray
+    fallback: float
+
+    @property
+    def max_abs(self) -> float:
+        return float(np.abs(self.read).max()) if self.read.size else 0.0
 
 
 def upsample_offsets(camera: Camera, out_map: SpatialMap, factors: tuple[int, int],
                      sources: tuple[np.ndarray, np.ndarray],
                      maps: tuple[tuple[float, float], tuple[float, float]],
                      scale: float = 1.0, orientation: str = "up",
-                     anchor: str = "grid"):
-    """RectConv offsets (fine pixels) of every output's tap kernel (`upsample_kernel`): a
-    stride-1 kernel of fine pixels on the output grid centred on the output's anchor."""
-    ks, pads = [], []
-    for n, (a, b), s in zip(sources, maps, factors, strict=True):
-        k, pad, _ = upsample_kernel(s, a, b, n, anchor)
-        ks.append(k)
-        pads.append(pad)
+                     anchor: str = "grid") -> ReadOffsets:
+    """RectConv offsets (fine pixels) of the tap each output reads of its kernel
+    (`upsample_kernel`: a stride-1 kernel of fine pixels on the output grid centred on the
+    output's anchor), exact at every output (kernels.read_tap_offsets)."""
+    taps, on, ks, pads = _read_taps(factors, sources, maps, anchor)
     geom = ConvGeometry(tuple(ks), (1, 1), (1, 1), (pads[0], pads[1], pads[0], pads[1]),
                         (len(sources[0]), len(sources[1])), out_map.y, out_map.x)
-    return layer_offsets(camera, geom, scale=scale, orientation=orientation)
+    read, valid = read_tap_offsets(camera, geom, taps[0], taps[1], scale, orientation)
+    keep = on[0][:, None] & on[1][None, :]
+    return ReadOffsets(np.where(keep, read, 0.0), float((~valid).mean()))
 
 
 def _bilinear(pos: np.ndarray, in_hw: tuple[int, int], mode: str):

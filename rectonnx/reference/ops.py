@@ -309,5 +309,5 @@ def _upsample(mode: str, camera, m_out, in_hw, out_hw, settings: Settings):
     anchor = settings.upsample_anchor
     lo = upsample_offsets(camera, m_out, factors, sources, axis_maps, settings.scale,
                           settings.orientation, anchor)
-    return RectWindow2d(upsample_sampling(lo.dense(), factors, sources, axis_maps, in_hw,
+    return RectWindow2d(upsample_sampling(lo.read, factors, sources, axis_maps, in_hw,
                                           anchor))

@@ -454,10 +454,9 @@ def _resize(b: Builder, node: ir.Node, x: ir.Value, m: SpatialMap, rec: OpReport
     anchor = ctx.settings.upsample_anchor
     lo = upsample_offsets(ctx.cameras[i], mo, factors, sources, axis_maps, ctx.settings.scale,
                           ctx.settings.orientation, anchor)
-    warn_capped(node, lo)
-    ws = upsample_sampling(lo.dense(), factors, sources, axis_maps,
+    ws = upsample_sampling(lo.read, factors, sources, axis_maps,
                            spatial_shape(shapes, node.inputs[0]), anchor)
     form = ctx.settings.ops_formulation
     y, fan = emit_window(b, x, ws, form, ctx.opset, _channels(shapes, node))
     rec.max_offset, rec.fallback, rec.fan_in = lo.max_abs, lo.fallback, fan
-    return y, f"RectResize ({form})", lo.coarse
+    return y, f"RectResize ({form})", lo.read
