@@ -3,7 +3,8 @@
 
 The `form` setting picks the family: "exact" (DeformConv, or mix+sample where `mix_applies`),
 "tiled" (every rectified Conv tiled, under `tile_tolerance`), or "auto": per layer the form
-the cost model below predicts fastest, tiled only where its plan meets the tolerance.
+the cost model below predicts fastest (tiled by a margin, TILED_MARGIN), tiled only where
+its plan meets the tolerance.
 
 The cost model predicts a layer's onnxruntime CPU time (2 threads) in milliseconds as a
 linear function of the work each form does, with coefficients fitted by non-negative least
@@ -32,16 +33,22 @@ from .tiles import MAX_TILED_BYTES, TilePlan, kernel_extent, plan_tiles
 
 FORMULATIONS = ("DeformConv", "mix+sample", "tiled")
 
-# milliseconds per unit of each feature (tools/bench_formulations.py --only tiled --fit, 7
-# runs, 13 layers, 44 tiled variants), measured on this project's 2-core AMD EPYC VM (avx2,
-# no avx512), 2 threads, while other jobs loaded it (load average 5-6): predictions within
-# 0.5-2x of the measured times (the fit's own residuals, printed by --fit)
+# milliseconds per unit of each feature (tools/bench_formulations.py --only tiled --fit --runs 5,
+# 13 layers, 38 tiled variants), measured on this project's 2-core AMD EPYC VM (avx2, no
+# avx512), 2 threads, with every other job paused (2026-12-21). The fit's own residuals
+# (measured / predicted, printed by --fit): DeformConv 0.8-2.0x, mix+sample 1.0x, tiled
+# 0.55-2.6x, the tiled form underpredicted most where it has many tiles or few channels
 COSTS = {
-    "DeformConv": {"samples": 5.592e-06, "macs": 8.328e-08, "groups": 7.188e-05,
-                   "plan": 0.0001201},
-    "mix+sample": {"macs": 1.484e-07, "samples": 0.0, "plan": 0.0003445},
-    "tiled": {"tiles": 0.02892, "copied": 1.433e-05, "macs": 4.166e-08, "outputs": 1.678e-05},
+    "DeformConv": {"samples": 2.62e-06, "macs": 2.047e-08, "groups": 1.162e-05,
+                   "plan": 2.362e-05},
+    "mix+sample": {"macs": 4.31e-08, "samples": 0.0, "plan": 0.00017},
+    "tiled": {"tiles": 0.009478, "copied": 6.497e-06, "macs": 1.674e-08, "outputs": 7.383e-07},
 }
+# auto takes the tiled form only where it is predicted faster by this factor: the fit
+# underpredicts tiled layers by up to 2.6x, and without the margin auto at 0.5-1 px made
+# LR-ASPP (483x640) 3.65-3.69x its original against 3.27x exact (tools/bench.py, one run)
+TILED_MARGIN = 2.5
+
 
 @dataclass(frozen=True)
 class LayerShape:
@@ -131,8 +138,8 @@ def choose_form(form: str, tile_tolerance: float, mixed_max_ratio: float,
     if plan.capped:
         return FormChoice(exact, f"tiles cannot meet the tolerance within the kernel bound "
                                  f"(deviation {plan.max_deviation:.2f} px)", None, costs)
-    if costs["tiled"] < costs[exact]:
-        return FormChoice("tiled", f"predicted {costs['tiled']:.2f} ms < {exact} "
-                                   f"{costs[exact]:.2f} ms", plan, costs)
-    return FormChoice(exact, f"predicted {costs[exact]:.2f} ms <= tiled "
+    if TILED_MARGIN * costs["tiled"] < costs[exact]:
+        return FormChoice("tiled", f"predicted {costs['tiled']:.2f} ms, under {exact} "
+                                   f"{costs[exact]:.2f} ms / {TILED_MARGIN:g}", plan, costs)
+    return FormChoice(exact, f"predicted {costs[exact]:.2f} ms <= {TILED_MARGIN:g} x tiled "
                              f"{costs['tiled']:.2f} ms", None, costs)

@@ -1,7 +1,8 @@
 """The per-layer choice of form (rectonnx/geometry/forms.py): `exact` never computes a tile
 plan and keeps the pass's DeformConv / mix+sample rule; `tiled` always tiles; `auto` takes
-the form of the lowest predicted time, and never a tiled plan that the kernel bound capped;
-the prediction is the linear model of the features, which grow with the work they count.
+the form of the lowest predicted time (tiled only by forms.TILED_MARGIN), and never a tiled
+plan that the kernel bound capped; the prediction is the linear model of the features, which
+grow with the work they count.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ def test_auto_takes_the_lowest_predicted_time(shape, tolerance):
                       shape.outputs * shape.channels // shape.groups, tolerance)
     want = {exact: forms.predict(exact, shape), "tiled": forms.predict("tiled", shape, plan)}
     assert c.costs == pytest.approx(want)
-    best = "tiled" if want["tiled"] < want[exact] and not plan.capped else exact
+    best = ("tiled" if forms.TILED_MARGIN * want["tiled"] < want[exact] and not plan.capped
+            else exact)
     assert c.formulation == best and c.reason
     assert (c.plan is not None) == (best == "tiled")
 
