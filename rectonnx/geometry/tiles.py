@@ -36,7 +36,10 @@ import numpy as np
 
 from ..errors import RectonnxError
 
-DEFAULT_TILE_TOLERANCE = 0.25  # input-feature pixels (not yet priced by tools/accuracy)
+# input-feature pixels; priced by tools/accuracy/tolerance.py (docs/tolerance.md): form auto
+# at 0.5 and 1 px changed no benchmark number on 4 cameras, auto at 2 px (cost model before
+# its refit) lost PP-OCRv4's detections, so the default keeps a margin below 1 px
+DEFAULT_TILE_TOLERANCE = 0.25
 # the per-tile kernels of one layer, float32, as the session builds them: at 64 MiB a tiled
 # PP-OCRv4 (480x640, --tile-tolerance 0.25) took 2.5 GB of session memory
 MAX_TILED_BYTES = 16 << 20

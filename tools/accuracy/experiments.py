@@ -84,15 +84,24 @@ def kernel_step(geo: Geometry, every: int = 3) -> dict[str, float]:
 
 
 def build_methods(geo: Geometry, path: str, prep, taps=None, extra: bool = True,
-                  mitigations: bool = False, backbone: str = "backbone") -> list:
+                  mitigations: bool = False, backbone: str = "backbone",
+                  variants: dict[str, dict] | None = None) -> list:
     """Every method of the tables for one model; `extra` adds the ablation, with
-    `backbone` the regular expression that selects the backbone's Conv nodes."""
+    `backbone` the regular expression that selects the backbone's Conv nodes.
+    With `variants` (method name -> rewrite() settings on top of orientation "up"), only
+    "distorted", "rectconv_up" and those variants: a settings sweep priced against the
+    default on the same worlds (tools/accuracy/tolerance.py)."""
     cam = geo.cam
     size = (cam.height, cam.width)
     net = M.Net(path, taps)
     out = [M.Direct("distorted", net, prep),
-           M.rectconv("rectconv_up", path, cam, size, prep, taps, orientation="up"),
-           M.rectconv("rectconv_image", path, cam, size, prep, taps, orientation="image")]
+           M.rectconv("rectconv_up", path, cam, size, prep, taps, orientation="up")]
+    if variants is not None:
+        out += [M.rectconv(k, path, cam, size, prep, taps, orientation="up", **kw)
+                for k, kw in variants.items()]
+        return out, net
+    out.append(M.rectconv("rectconv_image", path, cam, size, prep, taps,
+                          orientation="image"))
     for k, t in geo.tilings.items():
         out.append(M.Views(k, net, prep, t))
     if extra:
@@ -129,15 +138,18 @@ def fcn_taps(path, cam) -> tuple[str, list[M.Tap]]:
     return str(tapped), taps
 
 
-def run_fidelity(geo: Geometry, seeds: list[int], model: str, log=print) -> dict:
-    """Fidelity of every method against the perspective reference, per tap and band."""
+def run_fidelity(geo: Geometry, seeds: list[int], model: str, log=print,
+                 variants: dict[str, dict] | None = None) -> dict:
+    """Fidelity of every method against the perspective reference, per tap and band
+    (`variants`: build_methods')."""
     if model == "fcn":
         path, taps = fcn_taps(models.fcn_resnet50(), geo.cam)
         prep, recipe = models.imagenet_input, worlds.PHOTOS
     else:
         path, taps, prep, recipe = str(models.ppocr_det_path()), None, models.ppocr_input, \
             worlds.TEXT
-    meths, net = build_methods(geo, path, prep, taps, extra=(model == "fcn"))
+    meths, net = build_methods(geo, path, prep, taps, extra=(model == "fcn"),
+                               variants=variants)
     res: dict = {"fidelity": {}, "seconds": {}, "coverage": {}}
     example = {}
     for seed in seeds:
@@ -160,7 +172,7 @@ def run_fidelity(geo: Geometry, seeds: list[int], model: str, log=print) -> dict
                 res["coverage"][name] = float(p.covered[geo.valid].mean())
         log(f"  {model} fidelity seed {seed}: " + ", ".join(
             f"{k} {np.mean([c for c, _ in res['fidelity'][k]['out']['60-80']]):.2f}"
-            for k in ("distorted", "rectconv_up", "oracle")))
+            for k in ("distorted", "rectconv_up", "oracle") if k in res["fidelity"]))
     return {"results": res, "example": example}
 
 
@@ -198,11 +210,13 @@ def _finish_stats(st: dict) -> dict:
     return out
 
 
-def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
+def run_glyphs(geo: Geometry, seeds: list[int], log=print,
+               variants: dict[str, dict] | None = None) -> dict:
     """The glyph classifier under every method: confusion matrices (pooled over seeds),
-    per-seed scores, glyph-pixel accuracy by band, and logit statistics."""
+    per-seed scores, glyph-pixel accuracy by band, and logit statistics (`variants`:
+    build_methods')."""
     path = str(models.GLYPH_MODEL)
-    meths, net = build_methods(geo, path, glyph_input, mitigations=True)
+    meths, net = build_methods(geo, path, glyph_input, mitigations=True, variants=variants)
     n = len(worlds.CLASSES)
     v0 = geo.reference.views[0]
     interp = M.Net(M.fixed_offsets(rectonnx.rewrite(path, geo.cam.resized(v0.width,
@@ -253,7 +267,8 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
                           for k, p in preds.items()}}
         log(f"  glyphs seed {seed} ({len(world.sprites)} glyphs): " + ", ".join(
             f"{k} {per_seed[k][-1]['miou']:.2f}" for k in ("distorted", "rectconv_up",
-                                                           "oracle", "reference")))
+                                                           "oracle", "reference")
+            if k in per_seed))
     bias = {name: _finish_stats(st) for name, st in stats.items()}
     return {"results": {"confusion": {k: v.tolist() for k, v in conf.items()},
                         "scores": {k: metrics.seg_scores(v) for k, v in conf.items()},
@@ -369,13 +384,15 @@ def f1(c: dict, px: bool = False, prefix: str = "") -> float:
     return 2 * tp / max(2 * tp + fp + fn, 1)
 
 
-def run_text(geo: Geometry, seeds: list[int], log=print) -> dict:
+def run_text(geo: Geometry, seeds: list[int], log=print,
+             variants: dict[str, dict] | None = None) -> dict:
     """PP-OCRv4's detector under every method: text F1 (detections and pixels) and the
-    fidelity of its pre-sigmoid map."""
+    fidelity of its pre-sigmoid map (`variants`: build_methods')."""
     path = str(models.with_outputs(models.ppocr_det_path(), [PPOCR_LOGIT],
                                    models.CACHE / "ppocr_det_taps.onnx"))
     taps = [M.Tap("out", PPOCR_LOGIT), M.Tap("prob", "sigmoid_0.tmp_0")]
-    meths, net = build_methods(geo, path, models.ppocr_input, taps, backbone=PPOCR_BACKBONE)
+    meths, net = build_methods(geo, path, models.ppocr_input, taps, backbone=PPOCR_BACKBONE,
+                               variants=variants)
     counts: dict[str, dict] = {}
     fid: dict = {}
     seconds: dict[str, list] = {}
