@@ -45,7 +45,10 @@ def parse_variants(text: str) -> dict[str, dict]:
         form, sep, tol = item.partition("@")
         if form not in ("auto", "tiled") or not sep:
             raise SystemExit(f"--variants: expected FORM@PX with FORM auto or tiled, got {item!r}")
-        out[item] = {"form": form, "tile_tolerance": float(tol)}
+        try:
+            out[item] = {"form": form, "tile_tolerance": float(tol)}
+        except ValueError:
+            raise SystemExit(f"--variants: {item!r}: PX must be a number") from None
     return out
 
 
