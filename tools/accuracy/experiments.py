@@ -15,7 +15,7 @@ out of the fisheye image), all at the fisheye's central focal, per camera:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import onnx
@@ -42,15 +42,19 @@ class Geometry:
     valid: np.ndarray
     theta: np.ndarray  # incidence angle, degrees
     bands: dict[str, np.ndarray]
+    surfaces: dict[str, np.ndarray]  # wall / floor / ceiling pixels (metrics.surface_masks)
     tilings: dict[str, R.Tiling] = field(default_factory=dict)
     reference: R.Tiling | None = None
     reference_alt: R.Tiling | None = None
 
 
-def geometry(name: str, cam, multiple: int = 1) -> Geometry:
+def geometry(name: str, cam, multiple: int = 1,
+             horizon_deg: float = worlds.Recipe.horizon_deg) -> Geometry:
     rays, valid = cam.unproject(cam.pixel_grid())
     theta = np.degrees(R.incidence_angle(rays))
-    geo = Geometry(name, cam, valid, theta, metrics.band_masks(theta, valid))
+    elev = np.degrees(R.elevation(np.where(valid[..., None], rays, [0.0, 0.0, 1.0]), cam.up))
+    geo = Geometry(name, cam, valid, theta, metrics.band_masks(theta, valid),
+                   metrics.surface_masks(elev, valid, horizon_deg))
     geo.tilings["rectify_persp"] = R.single_view(cam, R.rectify_perspective(cam))
     geo.tilings["rectify_cyl"] = R.single_view(cam, R.rectify_cylindrical(cam,
                                                                            multiple=multiple))
@@ -84,26 +88,52 @@ def kernel_step(geo: Geometry, every: int = 3) -> dict[str, float]:
 
 
 def build_methods(geo: Geometry, path: str, prep, taps=None, extra: bool = True,
-                  mitigations: bool = False, backbone: str = "backbone") -> list:
+                  mitigations: bool = False, backbone: str = "backbone",
+                  names: tuple[str, ...] | None = None, more=None) -> list:
     """Every method of the tables for one model; `extra` adds the ablation, with
-    `backbone` the regular expression that selects the backbone's Conv nodes."""
+    `backbone` the regular expression that selects the backbone's Conv nodes. `names`
+    keeps only those methods (and is the only way to get 'rectconv_auto': the rewrite with
+    --orientation auto); `more(path, camera, size, prep, taps)` adds experiments' methods."""
     cam = geo.cam
     size = (cam.height, cam.width)
     net = M.Net(path, taps)
-    out = [M.Direct("distorted", net, prep),
-           M.rectconv("rectconv_up", path, cam, size, prep, taps, orientation="up"),
-           M.rectconv("rectconv_image", path, cam, size, prep, taps, orientation="image")]
+
+    def want(k: str) -> bool:
+        return names is None or k in names
+
+    out = [M.Direct("distorted", net, prep)] if want("distorted") else []
+    for o in ("up", "image", "auto"):
+        if want(f"rectconv_{o}") and (o != "auto" or names is not None):
+            out.append(M.rectconv(f"rectconv_{o}", path, cam, size, prep, taps, orientation=o))
     for k, t in geo.tilings.items():
-        out.append(M.Views(k, net, prep, t))
-    if extra:
+        if want(k):
+            out.append(M.Views(k, net, prep, t))
+    if extra and want("rectconv_up_backbone"):
         out.append(M.rectconv("rectconv_up_backbone", path, cam, size, prep, taps,
                               orientation="up", include=backbone))
+    if extra and want("rectconv_up_head"):
         out.append(M.rectconv("rectconv_up_head", path, cam, size, prep, taps,
                               orientation="up", exclude=backbone))
-    if mitigations:
+    if mitigations and want("rectconv_up_rounded"):
         out.append(M.rectconv("rectconv_up_rounded", path, cam, size, prep, taps,
                               orientation="up", edit=M.round_offsets))
+    if more is not None:
+        out += more(path, cam, size, prep, taps)
     return out, net
+
+
+def auto_choice(path: str) -> dict:
+    """What --orientation auto measures and chooses for the model at `path` (the model the
+    rewrite is given, taps included; the measurement is cached by the file's hash)."""
+    from rectonnx.rewriter.orientation import measure
+
+    m = measure(path)
+    return {"choice": m.choice, "sensitivity": m.value, "angles": m.angles}
+
+
+def _surface_scores(conf: dict[str, np.ndarray]) -> dict:
+    return {k: {**metrics.seg_scores(c), "pixels": int(c.sum()),
+                "glyph_pixels": int(c[1:].sum())} for k, c in conf.items()}
 
 
 # ---------------------------------------------------------------- fidelity
@@ -198,16 +228,21 @@ def _finish_stats(st: dict) -> dict:
     return out
 
 
-def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
+def run_glyphs(geo: Geometry, seeds: list[int], log=print, world: str = "upright",
+               names: tuple[str, ...] | None = None, extras: bool = True, more=None) -> dict:
     """The glyph classifier under every method: confusion matrices (pooled over seeds),
-    per-seed scores, glyph-pixel accuracy by band, and logit statistics."""
+    per-seed scores, glyph-pixel accuracy by band and per surface, and logit statistics
+    (`extras`: those and the interpolation-only control). `world`: the worlds' layout."""
     path = str(models.GLYPH_MODEL)
-    meths, net = build_methods(geo, path, glyph_input, mitigations=True)
+    recipe = replace(worlds.GLYPHS, layout=world)
+    meths, net = build_methods(geo, path, glyph_input, mitigations=True, names=names,
+                               more=more)
     n = len(worlds.CLASSES)
     v0 = geo.reference.views[0]
     interp = M.Net(M.fixed_offsets(rectonnx.rewrite(path, geo.cam.resized(v0.width,
                                                                          v0.height))),
-                   batch=1)
+                   batch=1) if extras else None
+    surf_conf: dict[str, dict[str, np.ndarray]] = {}
     tile_conf: dict[str, np.ndarray] = {}
     conf: dict[str, np.ndarray] = {}
     per_seed: dict[str, list] = {}
@@ -216,17 +251,18 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
     stats: dict[str, dict] = {}
     example = {}
     for seed in seeds:
-        world = worlds.make_world(seed, geo.cam, worlds.GLYPHS)
-        fish = R.render(world, geo.cam, SUPERSAMPLE)
-        tiles = [R.render(world, v, 2) for v in geo.reference.views]
+        scene = worlds.make_world(seed, geo.cam, recipe)
+        fish = R.render(scene, geo.cam, SUPERSAMPLE)
+        tiles = [R.render(scene, v, 2) for v in geo.reference.views]
         raw = net(glyph_input(np.stack([t.image for t in tiles])))["out"]
         carried, covered = geo.reference.carry(raw)
         preds = {"reference": M.Prediction({"out": carried}, covered, 0.0)}
         preds.update({m.name: m.predict(fish.image) for m in meths})
         persp_lab = np.stack([t.labels for t in tiles])
         own = np.ones(persp_lab.shape, bool)
-        raw_i = interp(glyph_input(np.stack([t.image for t in tiles])))["out"]
-        for name, lg in (("perspective", raw), ("interp_only", raw_i)):
+        raw_i = interp(glyph_input(np.stack([t.image for t in tiles])))["out"] if extras \
+            else None
+        for name, lg in (("perspective", raw), ("interp_only", raw_i)) if extras else ():
             stats[name] = _add_stats(stats.get(name), _logit_stats(
                 np.moveaxis(lg, 1, 0)[:, own], persp_lab[own]))
             tile_conf[name] = tile_conf.get(name, 0) + metrics.confusion(
@@ -235,6 +271,9 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
             lab = np.where(p.covered, p.out["out"].argmax(0), -1)
             c = metrics.confusion(lab, fish.labels, geo.valid, n)
             conf[name] = conf.get(name, 0) + c
+            per = surf_conf.setdefault(name, {})
+            for sf, mask in geo.surfaces.items():
+                per[sf] = per.get(sf, 0) + metrics.confusion(lab, fish.labels, mask, n)
             per_seed.setdefault(name, []).append(metrics.seg_scores(c))
             for band, mask in geo.bands.items():
                 fg = mask & (fish.labels > 0)
@@ -242,7 +281,8 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
                     [int((lab[fg] == fish.labels[fg]).sum()), int(fg.sum())])
             if name != "reference":
                 seconds.setdefault(name, []).append(p.seconds)
-            if name in ("distorted", "rectconv_up", "rectconv_up_rounded", "reference"):
+            if extras and name in ("distorted", "rectconv_up", "rectconv_up_rounded",
+                                   "reference"):
                 for band, mask in {"all": geo.valid, **geo.bands}.items():
                     key = f"{name}@{band}"
                     stats[key] = _add_stats(stats.get(key), _logit_stats(
@@ -251,16 +291,26 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print) -> dict:
             example = {"image": fish.image, "labels": fish.labels, "valid": geo.valid,
                        **{k: np.where(p.covered, p.out["out"].argmax(0), -1)
                           for k, p in preds.items()}}
-        log(f"  glyphs seed {seed} ({len(world.sprites)} glyphs): " + ", ".join(
-            f"{k} {per_seed[k][-1]['miou']:.2f}" for k in ("distorted", "rectconv_up",
-                                                           "oracle", "reference")))
+        log(f"  glyphs ({world}) seed {seed} ({world_sprites(scene)}): " + ", ".join(
+            f"{k} {per_seed[k][-1]['miou']:.2f}" for k in per_seed))
     bias = {name: _finish_stats(st) for name, st in stats.items()}
-    return {"results": {"confusion": {k: v.tolist() for k, v in conf.items()},
-                        "scores": {k: metrics.seg_scores(v) for k, v in conf.items()},
-                        "per_seed": per_seed, "band_acc": band_acc, "seconds": seconds,
-                        "bias": bias,
-                        "tile_scores": {k: metrics.seg_scores(v) for k, v in tile_conf.items()}},
-            "example": example}
+    res = {"world": world, "confusion": {k: v.tolist() for k, v in conf.items()},
+           "scores": {k: metrics.seg_scores(v) for k, v in conf.items()},
+           "surfaces": {k: _surface_scores(v) for k, v in surf_conf.items()},
+           "surface_pixels": {k: int(m.sum()) for k, m in geo.surfaces.items()},
+           "per_seed": per_seed, "band_acc": band_acc, "seconds": seconds, "bias": bias,
+           "tile_scores": {k: metrics.seg_scores(v) for k, v in tile_conf.items()}}
+    if names is not None and "rectconv_auto" in names:
+        res["auto"] = auto_choice(path)
+    return {"results": res, "example": example}
+
+
+def world_sprites(world) -> str:
+    """How many sprites a world has on each surface, for the progress lines."""
+    n: dict[str, int] = {}
+    for s in world.sprites:
+        n[s.surface] = n.get(s.surface, 0) + 1
+    return ", ".join(f"{v} {k}" for k, v in n.items())
 
 
 # ---------------------------------------------------------------- text (PP-OCRv4)
@@ -292,7 +342,7 @@ def text_truth(world, cam) -> list[dict]:
         (full, inside), (core, _) = regions
         out.append({"full": polygon_mask(np.nan_to_num(full, nan=-1e6), cam.width, cam.height),
                     "core": polygon_mask(np.nan_to_num(core, nan=-1e6), cam.width, cam.height),
-                    "polygon": full, "inside": inside})
+                    "polygon": full, "inside": inside, "surface": s.surface})
     return out
 
 
@@ -369,22 +419,36 @@ def f1(c: dict, px: bool = False, prefix: str = "") -> float:
     return 2 * tp / max(2 * tp + fp + fn, 1)
 
 
-def run_text(geo: Geometry, seeds: list[int], log=print) -> dict:
-    """PP-OCRv4's detector under every method: text F1 (detections and pixels) and the
-    fidelity of its pre-sigmoid map."""
+def surface_text_scores(prob: np.ndarray, geo: Geometry, truth: list[dict]) -> dict:
+    """text_scores on each surface's pixels apart: the words of the other surfaces are
+    ignored (neither hits nor misses, and regions on them are not counted)."""
+    out = {}
+    for sf, mask in geo.surfaces.items():
+        own = [{**t, "inside": t["inside"] and t["surface"] == sf} for t in truth]
+        out[sf] = text_scores(prob, geo.valid & mask, own)
+    return out
+
+
+def run_text(geo: Geometry, seeds: list[int], log=print, world: str = "upright",
+             names: tuple[str, ...] | None = None, more=None) -> dict:
+    """PP-OCRv4's detector under every method: text F1 (detections and pixels), over the
+    image and per surface, and the fidelity of its pre-sigmoid map. `world`: the layout."""
     path = str(models.with_outputs(models.ppocr_det_path(), [PPOCR_LOGIT],
                                    models.CACHE / "ppocr_det_taps.onnx"))
     taps = [M.Tap("out", PPOCR_LOGIT), M.Tap("prob", "sigmoid_0.tmp_0")]
-    meths, net = build_methods(geo, path, models.ppocr_input, taps, backbone=PPOCR_BACKBONE)
+    recipe = replace(worlds.TEXT, layout=world)
+    meths, net = build_methods(geo, path, models.ppocr_input, taps, backbone=PPOCR_BACKBONE,
+                               names=names, more=more)
+    surf: dict[str, dict[str, dict]] = {}
     counts: dict[str, dict] = {}
     fid: dict = {}
     seconds: dict[str, list] = {}
     example = {}
     for seed in seeds:
-        world = worlds.make_world(seed, geo.cam, worlds.TEXT)
-        fish = R.render(world, geo.cam, SUPERSAMPLE)
-        truth = text_truth(world, geo.cam)
-        ref = M.reference(world, geo.reference, net, models.ppocr_input)
+        scene = worlds.make_world(seed, geo.cam, recipe)
+        fish = R.render(scene, geo.cam, SUPERSAMPLE)
+        truth = text_truth(scene, geo.cam)
+        ref = M.reference(scene, geo.reference, net, models.ppocr_input)
         preds = {"reference": ref}
         preds.update({m.name: m.predict(fish.image) for m in meths})
         for name, p in preds.items():
@@ -393,6 +457,9 @@ def run_text(geo: Geometry, seeds: list[int], log=print) -> dict:
             raw = text_scores(prob, geo.valid, truth, rapidocr=False)
             c.update({f"raw_{k}": v for k, v in raw.items() if k in ("tp", "fp", "fn")})
             counts[name] = {k: counts.get(name, {}).get(k, 0) + v for k, v in c.items()}
+            per = surf.setdefault(name, {})
+            for sf, cs in surface_text_scores(prob, geo, truth).items():
+                per[sf] = {k: per.get(sf, {}).get(k, 0) + v for k, v in cs.items()}
             if name != "reference":
                 seconds.setdefault(name, []).append(p.seconds)
                 out = metrics.filled(p.out["out"], p.covered)
@@ -405,9 +472,23 @@ def run_text(geo: Geometry, seeds: list[int], log=print) -> dict:
                 gt |= t["full"] & t["inside"]
             example = {"image": fish.image, "valid": geo.valid, "gt": gt,
                        **{k: np.where(p.covered, p.out["prob"][0], 0) for k, p in preds.items()}}
-        log(f"  text seed {seed} ({sum(t['inside'] for t in truth)} words): " + ", ".join(
-            f"{k} {f1(counts[k]):.2f}" for k in ("distorted", "rectconv_up", "reference")))
-    return {"results": {"counts": counts, "f1": {k: f1(v) for k, v in counts.items()},
-                        "pixel_f1": {k: f1(v, px=True) for k, v in counts.items()},
-                        "raw_f1": {k: f1(v, prefix="raw_") for k, v in counts.items()},
-                        "fidelity": fid, "seconds": seconds}, "example": example}
+        log(f"  text ({world}) seed {seed} ({sum(t['inside'] for t in truth)} words; "
+            f"{world_sprites(scene)}): " + ", ".join(f"{k} {f1(counts[k]):.2f}"
+                                                   for k in counts))
+    res = {"world": world, "counts": counts, "f1": {k: f1(v) for k, v in counts.items()},
+           "pixel_f1": {k: f1(v, px=True) for k, v in counts.items()},
+           "raw_f1": {k: f1(v, prefix="raw_") for k, v in counts.items()},
+           "surfaces": {k: {sf: {**c, "f1": f1(c), "recall": recall(c),
+                                 "pixel_f1": f1(c, px=True)} for sf, c in v.items()}
+                        for k, v in surf.items()},
+           "surface_pixels": {k: int(m.sum()) for k, m in geo.surfaces.items()},
+           "fidelity": fid, "seconds": seconds}
+    if names is not None and "rectconv_auto" in names:
+        res["auto"] = auto_choice(path)
+    return {"results": res, "example": example}
+
+
+def recall(c: dict) -> float:
+    """Words found / words there (nan where there are none)."""
+    n = c["tp"] + c["fn"]
+    return c["tp"] / n if n else float("nan")

@@ -10,6 +10,8 @@ carries no information, so a miss costs correlation without inventing any.
 Segmentation: pixel accuracy and mean IoU over all classes (background included), from a
 confusion matrix accumulated over seeds; uncovered pixels are predicted as "no class"
 (always wrong).
+
+Surfaces: the same measures over the wall, floor and ceiling pixels apart (surface_masks).
 """
 
 from __future__ import annotations
@@ -25,6 +27,20 @@ def band_name(b: tuple[int, int]) -> str:
 
 def band_masks(theta_deg: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
     return {band_name(b): valid & (theta_deg >= b[0]) & (theta_deg < b[1]) for b in BANDS}
+
+
+SURFACES = ("wall", "floor", "ceiling")
+
+
+def surface_masks(elevation_deg: np.ndarray, valid: np.ndarray,
+                  horizon_deg: float) -> dict[str, np.ndarray]:
+    """Pixels by the surface their ray meets in the benchmark's worlds: the floor beyond
+    horizon_deg below the horizon (the camera's `up`), the ceiling beyond it above, walls
+    in between. Fixed by the camera, not the world, so every layout is scored on the same
+    pixels; worlds.make_world keeps each sprite inside one of them."""
+    floor = valid & (elevation_deg < -horizon_deg)
+    ceiling = valid & (elevation_deg > horizon_deg)
+    return {"wall": valid & ~floor & ~ceiling, "floor": floor, "ceiling": ceiling}
 
 
 def filled(out: np.ndarray, covered: np.ndarray) -> np.ndarray:

@@ -189,12 +189,16 @@ class CylindricalView(_RotatedView):
 
 @dataclass(frozen=True)
 class Sprite:
-    """A flat texture on the plane tangent to the sphere at `centre`.
+    """A flat texture on a plane through the point `centre` (unit distance from the camera):
+    by default the plane tangent to the sphere there, else the plane of unit `normal`
+    (pointing away from the camera, e.g. -up for the floor): a horizontal surface, seen
+    foreshortened.
 
-    `ex`, `ey`: orthonormal tangent axes (texture x and y, y downwards); `half_size`:
-    (half width, half height) on that plane at unit distance (tangent units, so a sprite of
-    half width a spans 2 atan(a) across its centre). `rgba`: (h, w, 4) in [0, 1]. `label`:
-    the class of the pixels where `mask` (default: alpha >= 0.5) is set; 0 is background.
+    `ex`, `ey`: orthonormal axes of that plane (texture x and y, y downwards); `half_size`:
+    (half width, half height) on that plane at unit distance (tangent units, so a tangent
+    sprite of half width a spans 2 atan(a) across its centre). `rgba`: (h, w, 4) in [0, 1].
+    `label`: the class of the pixels where `mask` (default: alpha >= 0.5) is set; 0 is
+    background. `surface`: 'wall' (tangent, upright), 'floor' or 'ceiling'.
     """
 
     centre: np.ndarray
@@ -204,13 +208,23 @@ class Sprite:
     rgba: np.ndarray
     label: int = 0
     mask: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    surface: str = "wall"
 
     def plane(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Tangent-plane coordinates (..., 2) of rays, and whether the ray meets the plane."""
-        d = rays @ self.centre
-        ok = d > 1e-9
+        """Plane coordinates (..., 2) of rays, and whether the ray meets the plane (in front
+        of the camera)."""
+        if self.normal is None:
+            d = rays @ self.centre
+            ok = d > 1e-9
+            with np.errstate(invalid="ignore", divide="ignore"):
+                p = rays / d[..., None]
+            return np.stack([p @ self.ex, p @ self.ey], axis=-1), ok
+        d = rays @ self.normal
+        h = float(self.centre @ self.normal)  # the plane's distance, > 0 on the far side
+        ok = d * h > 1e-12
         with np.errstate(invalid="ignore", divide="ignore"):
-            p = rays / d[..., None]
+            p = rays * (h / d)[..., None] - self.centre
         return np.stack([p @ self.ex, p @ self.ey], axis=-1), ok
 
     def texel(self, ab: np.ndarray) -> np.ndarray:
@@ -229,14 +243,58 @@ class Sprite:
 
     @property
     def radius(self) -> float:
-        """Angular radius (rad) of the cone around `centre` that contains the sprite."""
-        return float(np.arctan(np.hypot(*self.half_size)))
+        """Angular radius (rad) of the cone around `centre` that contains the sprite: atan
+        of its half diagonal on the tangent plane; on any other plane through `centre` the
+        sprite lies in the ball of that radius about it, seen within asin of it."""
+        r = float(np.hypot(*self.half_size))
+        return float(np.arctan(r)) if self.normal is None else tilted_radius(r)
+
+
+def tilted_radius(half_diagonal: float) -> float:
+    """The angular radius bound of a sprite on a plane that is not tangent (see radius)."""
+    return float(np.arcsin(min(half_diagonal, 0.999)))
 
 
 def upright_axes(centre: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tangent axes (ex, ey) at `centre` with ey along the projection of -up (upright)."""
     R = look_at(centre, up)
     return R[0], R[1]
+
+
+def elevation(rays: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Elevation (rad) of rays (..., 3) above the plane normal to `up`, by atan2."""
+    up = normalize_rays(np.asarray(up, dtype=np.float64))
+    s = rays @ up
+    return np.arctan2(s, np.linalg.norm(rays - s[..., None] * up, axis=-1))
+
+
+def horizontal_axes(centre: np.ndarray, up: np.ndarray, surface: str,
+                    heading: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ex, ey, normal) of a sprite lying flat on the floor or the ceiling at `centre`, read
+    from the camera's side: on the floor its up is the horizontal direction away from the
+    camera (the text's top is the far edge), on the ceiling the one towards it (there the
+    far edge is the lower one in any view, so that is what reads upright); `heading` (a
+    fixed horizontal world direction, e.g. a road's) replaces the away-from-camera one.
+    Either way the texture is seen unmirrored: ex = ey x normal, like a view's x = y x z."""
+    up = normalize_rays(np.asarray(up, dtype=np.float64))
+    c = normalize_rays(np.asarray(centre, dtype=np.float64))
+    away = c - np.dot(c, up) * up if heading is None else np.asarray(heading, np.float64)
+    away = away - np.dot(away, up) * up
+    if np.linalg.norm(away) < _POLE_EPS:  # straight below or above: any heading will do
+        for d in (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
+            away = d - np.dot(d, up) * up
+            if np.linalg.norm(away) > _POLE_EPS:
+                break
+    away = away / np.linalg.norm(away)
+    if surface == "floor":
+        normal, text_up = -up, away
+    elif surface == "ceiling":
+        normal, text_up = up, -away
+    else:
+        raise ValueError(f"no horizontal surface {surface!r}")
+    ey = -text_up
+    return np.cross(ey, normal), ey, normal
 
 
 @dataclass(frozen=True)
@@ -367,10 +425,12 @@ def visible(camera: ImageModel, rays: np.ndarray, margin: float = 0.0) -> np.nda
 
 def scatter(rng: np.random.Generator, camera: ImageModel, radii: np.ndarray,
             gap: float = 0.02, tries: int = 200, margin: float = 2.0,
-            avoid: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray | None]:
+            avoid: tuple[np.ndarray, np.ndarray] | None = None,
+            keep=None) -> list[np.ndarray | None]:
     """Directions for non-overlapping discs of the given angular radii, each wholly inside
-    the camera's image and clear of the discs `avoid` (centres (M, 3), radii (M,)), by
-    seeded rejection sampling; a disc that finds no room gets None."""
+    the camera's image and clear of the discs `avoid` (centres (M, 3), radii (M,)), and,
+    given `keep(centre, radius) -> bool`, one it accepts, by seeded rejection sampling; a
+    disc that finds no room gets None."""
     centres = np.zeros((0, 3)) if avoid is None else np.asarray(avoid[0], float).reshape(-1, 3)
     rads = np.zeros(0) if avoid is None else np.asarray(avoid[1], float).reshape(-1)
     out: list[np.ndarray | None] = []
@@ -382,6 +442,8 @@ def scatter(rng: np.random.Generator, camera: ImageModel, radii: np.ndarray,
             ang = np.arccos(np.clip(cand @ centres.T, -1, 1))
             cand = cand[np.all(ang >= rads + r + gap, axis=1)]
         for c in cand:
+            if keep is not None and not keep(c, r):
+                continue
             R = look_at(c, np.array([0.0, -1.0, 0.0]))
             rim = np.cos(r) * c + np.sin(r) * (np.cos(ring)[:, None] * R[0]
                                                + np.sin(ring)[:, None] * R[1])

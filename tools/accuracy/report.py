@@ -370,3 +370,73 @@ def update_readme(path: Path, section: str) -> None:
     else:
         text = text.rstrip() + "\n\n## Results\n\n" + section + "\n"
     path.write_text(text)
+
+
+# ---------------------------------------------------------------- per surface (issue 19)
+
+ORIENT = {"distorted": "-", "rectconv_up": "up", "rectconv_image": "image",
+          "reference": "-", "oracle": "-", "patches": "-"}
+
+
+def _orientation(method: str, res: dict) -> str:
+    if method == "rectconv_auto":
+        a = res.get("auto", {})
+        return f"auto -> {a.get('choice', '?')} ({a.get('sensitivity', float('nan')):.2f})"
+    return ORIENT.get(method, res.get("orientations", {}).get(method, "?"))
+
+
+def _cell(v: float | None, digits: int = 3) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def surface_tables(res: dict, task: str) -> str:
+    """One row per method, per surface (wall / floor / ceiling, pixels of the camera that
+    meet it) and over the image: glyph mIoU and glyph-pixel accuracy, or PP-OCRv4 word F1,
+    recall and pixel F1."""
+    surfaces = [s for s in ("wall", "floor", "ceiling") if res["surface_pixels"].get(s, 0)]
+    if task == "glyphs":
+        head = ["method", "orientation"] + [f"{s} mIoU / acc" for s in surfaces] + [
+            "all mIoU / acc"]
+    else:
+        head = ["method", "orientation"] + [f"{s} F1 / r / px F1" for s in surfaces] + [
+            "all F1 / px F1"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m, per in res["surfaces"].items():
+        cells = [NAMES.get(m, m), _orientation(m, res)]
+        for s in surfaces:
+            c = per[s]
+            if task == "glyphs":
+                cells.append(f"{_cell(c['miou'])} / {_cell(c['fg_acc'])}")
+            else:
+                n = c["tp"] + c["fn"]
+                cells.append(f"{_cell(c['f1'])} / {_cell(c['recall'])} / "
+                             f"{_cell(c['pixel_f1'])} ({n} w)")
+        if task == "glyphs":
+            sc = res["scores"][m]
+            cells.append(f"{_cell(sc['miou'])} / {_cell(sc['fg_acc'])}")
+        else:
+            cells.append(f"{_cell(res['f1'][m])} / {_cell(res['pixel_f1'][m])}")
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def surfaces_markdown(data: dict) -> str:
+    """surfaces.md: the per-surface tables of a `run.py --surface-report` run."""
+    st = data["settings"]
+    out = [f"# Per-surface accuracy ({len(st['seeds'])} seeds; walls within "
+           f"+-{st['horizon_deg']:g} deg of the horizon, floor / ceiling beyond)", "",
+           "`PYTHONPATH=. python tools/accuracy/run.py " + " ".join(st.get("argv", [])) + "`",
+           "", "World layouts:"]
+    out += [f"- `{k}`: {v}" for k, v in data["layouts"].items()]
+    for key, e in data["cameras"].items():
+        out += ["", f"## {e['title']} (`{key}`)", "",
+                f"Optical axis {-e['axis_elevation']:.1f} deg below the horizon"
+                + (f" (up turned {e['up_turn']:.1f} deg about the camera's x axis)"
+                   if e.get("up_turn") else "") + "."]
+        for task, label in (("glyphs", "Glyph classifier"), ("text", "PP-OCRv4 detector")):
+            for w, res in e.get(task, {}).items():
+                px = ", ".join(f"{s} {n}" for s, n in res["surface_pixels"].items())
+                out += ["", f"### {label}, `{w}` world ({e[task + '_size'][0]}x"
+                            f"{e[task + '_size'][1]}; pixels: {px})", "",
+                        surface_tables(res, task)]
+    return "\n".join(out) + "\n"

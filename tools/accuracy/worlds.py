@@ -11,6 +11,12 @@ thing for every camera and for the perspective views rendered at that central fo
 - `photo_world`: natural photographs (scikit-image's bundled samples) and some glyphs on the
   background field (for the weight-agnostic fidelity measure).
 
+Each world has a `layout` (Recipe.layout, LAYOUTS): 'upright' (every sprite upright on its
+tangent plane, like a wall facing the camera: the benchmark's original worlds), 'floor'
+(sprites seen more than `horizon_deg` below / above the horizon lie flat on the floor /
+ceiling, foreshortened, read from the camera's side; walls in between) and 'road' (as
+floor, with the markings' up one horizontal world direction, a road's).
+
 Glyphs and words are rasterised with Pillow (a tools/test dependency, not the package's).
 """
 
@@ -23,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from tools.accuracy import render as R
 from tools.accuracy.render import Sprite, World, central_focal, random_field, scatter, upright_axes
 
 FONT_DIR = Path("/usr/share/fonts/truetype/dejavu")
@@ -86,6 +93,48 @@ class Recipe:
     words: int = 0
     word_px: tuple[float, float] = (11.0, 20.0)
     field_contrast: float = 0.25
+    layout: str = "upright"  # one of LAYOUTS
+    horizon_deg: float = 20.0  # walls within +-this elevation, floor / ceiling beyond
+
+
+LAYOUTS = {
+    "upright": "every sprite upright on its tangent plane (a wall facing the camera)",
+    "floor": "beyond the horizon band, sprites lie flat on the floor / ceiling, read from "
+             "the camera's side (top edge the far one); upright walls in the band",
+    "road": "as floor, but the markings' up is one horizontal world direction (the optical "
+            "axis made horizontal, a road's), as a vehicle camera sees road markings",
+}
+
+
+def surface_of(centre: np.ndarray, up: np.ndarray, horizon_deg: float) -> str:
+    """The surface a sprite centred on `centre` lies on: beyond +-horizon_deg of elevation
+    the ceiling / floor, else a wall (the per-surface masks of metrics.surface_masks)."""
+    e = np.degrees(R.elevation(centre, up))
+    return "floor" if e < -horizon_deg else "ceiling" if e > horizon_deg else "wall"
+
+
+def _in_one_surface(up: np.ndarray, horizon_deg: float):
+    """scatter's `keep`: the disc does not cross the elevation +-horizon_deg, so each sprite
+    lies wholly in its surface's pixel mask."""
+    lim = np.radians(horizon_deg)
+
+    def keep(c: np.ndarray, r: float) -> bool:
+        e = float(R.elevation(c, up))
+        return all(not (e - r - 0.01 < b < e + r + 0.01) for b in (-lim, lim))
+    return keep
+
+
+def lay(sprite: Sprite, centre: np.ndarray, up: np.ndarray, recipe: Recipe,
+        heading: np.ndarray) -> Sprite:
+    """The sprite moved to `centre` on the surface its recipe's layout puts there."""
+    surface = "wall" if recipe.layout == "upright" else surface_of(centre, up,
+                                                                   recipe.horizon_deg)
+    if surface == "wall":
+        ex, ey = upright_axes(centre, up)
+        return replace(sprite, centre=centre, ex=ex, ey=ey)
+    ex, ey, n = R.horizontal_axes(centre, up, surface,
+                                  heading if recipe.layout == "road" else None)
+    return replace(sprite, centre=centre, ex=ex, ey=ey, normal=n, surface=surface)
 
 
 def make_world(seed: int, camera, recipe: Recipe, up: np.ndarray | None = None) -> World:
@@ -105,13 +154,19 @@ def make_world(seed: int, camera, recipe: Recipe, up: np.ndarray | None = None) 
         font = GLYPH_FONTS[int(rng.integers(len(GLYPH_FONTS)))]
         todo.append(glyph_sprite(rng, z, up, cls, rng.uniform(*recipe.glyph_px) / f, font))
     todo.sort(key=lambda s: -s.radius)  # big ones first: they are the hardest to fit
+    if recipe.layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {recipe.layout!r}; one of {', '.join(LAYOUTS)}")
     placed: list[Sprite] = []
-    spots = scatter(rng, camera, np.array([s.radius for s in todo]), tries=300)
+    if recipe.layout == "upright":  # as it always was: the same seeds give the same worlds
+        spots = scatter(rng, camera, np.array([s.radius for s in todo]), tries=300)
+    else:  # bounds valid on any plane, and no sprite across a surface boundary
+        spots = scatter(rng, camera,
+                        np.array([R.tilted_radius(np.hypot(*s.half_size)) for s in todo]),
+                        tries=300, keep=_in_one_surface(up, recipe.horizon_deg))
+    heading = np.array([0.0, 0.0, 1.0]) - up[2] * up  # the optical axis made horizontal
     for s, c in zip(todo, spots, strict=True):
-        if c is None:
-            continue
-        ex, ey = upright_axes(c, up)
-        placed.append(replace(s, centre=c, ex=ex, ey=ey))
+        if c is not None:
+            placed.append(lay(s, c, up, recipe, heading))
     return World(field, placed)
 
 
