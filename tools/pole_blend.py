@@ -6,6 +6,13 @@ and 40 degrees of a pole, and over the whole image).
 
     PYTHONPATH=. python tools/pole_blend.py --cameras woodscape,ocam_homing --seeds 2
     PYTHONPATH=. python tools/pole_blend.py --floor 30     # glyphs below 30 deg as markings
+    PYTHONPATH=. python tools/pole_blend.py --elevation 20,35 --cameras woodscape \
+        --worlds upright,floor --tasks glyphs,text     # orientation by elevation
+
+--elevation X,...: instead of the pole blend, orientation by elevation: 'image' for rays more
+than X degrees below the horizon (the floor), 'up' from X - hand-over (default 10) degrees
+up, smoothstep in between; run on the accuracy benchmark's glyph and text tasks and world
+layouts (tools/accuracy), scored per surface (wall / floor / ceiling).
 
 --floor DEG: the glyphs seen more than DEG below the horizon are laid as road markings: their
 up is the camera's forward direction made horizontal (a fixed world direction) instead of the
@@ -34,36 +41,73 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import rectonnx  # noqa: E402
 from rectonnx.geometry import kernels as K  # noqa: E402
+from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import methods as M  # noqa: E402
-from tools.accuracy import metrics, models, worlds  # noqa: E402
+from tools.accuracy import metrics, models, report, worlds  # noqa: E402
 from tools.accuracy import render as R  # noqa: E402
 from tools.accuracy.experiments import SUPERSAMPLE  # noqa: E402
-from tools.accuracy.run import CALIB, CAMERAS, fit  # noqa: E402
+from tools.accuracy.run import TEXT_FOCAL, fit, load_full  # noqa: E402
 from tools.accuracy.train_glyphs import glyph_input  # noqa: E402
 
 _ORIGINAL = K._basis
 
 
-def blended_basis(margin_deg: float):
+def _smoothstep(t: np.ndarray) -> np.ndarray:
+    t = np.clip(t, 0, 1)
+    return t * t * (3 - 2 * t)
+
+
+def weighted_basis(weight):
+    """K._basis for 'up' with a hand-over to 'image': `weight(camera, c)` (per centre ray,
+    in [0, 1]) is 1 where the kernel keeps 'up', 0 where it takes 'image'; in between the
+    kernel's y axis is the image one turned by w times the signed angle to the 'up' one."""
     def basis(camera, uv, c, orientation, step):
         ex_u, ey_u, ok_u = _ORIGINAL(camera, uv, c, orientation, step)
-        if orientation != "up" or margin_deg <= 0:
+        if orientation != "up":
+            return ex_u, ey_u, ok_u
+        w = weight(camera, c)
+        if np.all(w >= 1):
             return ex_u, ey_u, ok_u
         ex_i, ey_i, ok_i = _ORIGINAL(camera, uv, c, "image", step)
-        beta = np.degrees(np.arccos(np.clip(np.abs(np.sum(c * camera.up, -1)), 0, 1)))
-        t = np.clip(beta / margin_deg, 0, 1)
-        w = t * t * (3 - 2 * t)
         psi = np.arctan2(np.sum(c * np.cross(ey_i, ey_u), -1), np.sum(ey_i * ey_u, -1))
         a = (w * psi)[..., None]
         ey = np.cos(a) * ey_i + np.sin(a) * np.cross(c, ey_i)
         hand, _ = K._handedness(camera, step)
         ex = hand * np.cross(ey, c)
-        near = (beta < margin_deg)[..., None]
-        return (np.where(near, ex, ex_u), np.where(near, ey, ey_u),
-                np.where(beta < margin_deg, ok_u & ok_i, ok_u))
+        near = w < 1
+        return (np.where(near[..., None], ex, ex_u), np.where(near[..., None], ey, ey_u),
+                np.where(near, ok_u & ok_i, ok_u))
     return basis
+
+
+def blended_basis(margin_deg: float):
+    """The pole blend: w = smoothstep(angle to the nearer of +-up / margin)."""
+    if margin_deg <= 0:
+        return _ORIGINAL
+
+    def weight(camera, c):
+        beta = np.degrees(np.arccos(np.clip(np.abs(np.sum(c * camera.up, -1)), 0, 1)))
+        return _smoothstep(beta / margin_deg)
+    return weighted_basis(weight)
+
+
+def elevation_basis(below_deg: float, margin_deg: float = 10.0):
+    """Orientation by elevation: 'image' for rays more than `below_deg` below the horizon
+    (the floor), 'up' from `below_deg - margin_deg` up, smoothstep in between."""
+    def weight(camera, c):
+        e = np.degrees(R.elevation(c, camera.up))
+        return _smoothstep((e + below_deg) / margin_deg)
+    return weighted_basis(weight)
+
+
+def patched_rectconv(name: str, basis, path, camera, size, prep, taps=None):
+    """tools/accuracy's RectConv method ('up') rewritten with `basis` patched in."""
+    K._basis = basis
+    try:
+        return M.rectconv(name, path, camera, size, prep, taps, orientation="up")
+    finally:
+        K._basis = _ORIGINAL
 
 
 def _marking(sprite, up: np.ndarray, fwd: np.ndarray, floor_deg: float):
@@ -80,13 +124,20 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--margins", default="20,40")
     ap.add_argument("--floor", type=float, default=None, metavar="DEG")
+    ap.add_argument("--elevation", default=None, metavar="DEG,DEG",
+                    help="the elevation blend instead: 'image' below DEG, on the benchmark")
+    ap.add_argument("--hand-over", type=float, default=10.0, metavar="DEG")
+    ap.add_argument("--worlds", default="upright,floor")
+    ap.add_argument("--tasks", default="glyphs,text")
     args = ap.parse_args()
+    if args.elevation is not None:
+        elevation_main(args)
+        return
     margins = [float(m) for m in args.margins.split(",")]
     path = str(models.GLYPH_MODEL)
     n = len(worlds.CLASSES)
     for key in args.cameras.split(","):
-        _, file, index = CAMERAS[key]
-        cam = fit(rectonnx.load_camera(CALIB / file, camera=index))
+        cam = fit(load_full(key)[2])
         size = (cam.height, cam.width)
         rays, _ = cam.unproject(cam.pixel_grid())
         beta = np.degrees(np.arccos(np.clip(np.abs(rays @ cam.up), 0, 1)))
@@ -100,12 +151,11 @@ def main() -> None:
                  **{f"up+blend{m:g}": ("up", m) for m in margins}}
         nets = {}
         for name, (orient, m) in meths.items():
-            K._basis = blended_basis(m)
-            try:
-                nets[name] = M.Direct(name, M.Net(rectonnx.rewrite(
-                    path, cam, input_size=size, orientation=orient)), glyph_input)
-            finally:
-                K._basis = _ORIGINAL
+            if orient == "up":
+                nets[name] = patched_rectconv(name, blended_basis(m), path, cam, size,
+                                              glyph_input)
+            else:
+                nets[name] = M.rectconv(name, path, cam, size, glyph_input, orientation=orient)
         nets["distorted"] = M.Direct("distorted", M.Net(path), glyph_input)
         conf = {name: {r: 0 for r in regions} for name in nets}
         t0 = time.perf_counter()
@@ -131,6 +181,38 @@ def main() -> None:
                 cells += [f"{np.trace(c[1:, 1:]) / max(fg, 1):.3f}",
                           f"{metrics.seg_scores(c)['miou']:.3f}"]
             print(f"{name} | " + " | ".join(cells), flush=True)
+
+
+def elevation_main(args) -> None:
+    """The elevation blend on the accuracy benchmark (tools/accuracy/experiments.py): per
+    camera, task and world layout, Distorted / up / image and one blend per threshold,
+    scored per surface; prints the tables."""
+    xs = [float(x) for x in args.elevation.split(",")]
+    labels = {f"elev{x:g}": f"image below {x:g} deg, up above {x - args.hand_over:g}"
+              for x in xs}
+
+    def more(path, cam, size, prep, taps):
+        return [patched_rectconv(f"elev{x:g}", elevation_basis(x, args.hand_over), path, cam,
+                                 size, prep, taps) for x in xs]
+
+    names = ("distorted", "rectconv_up", "rectconv_image")
+    seeds = list(range(args.seeds))
+    for key in args.cameras.split(","):
+        full = load_full(key)[2]
+        for task in args.tasks.split(","):
+            cam = fit(full) if task == "glyphs" else fit(full, TEXT_FOCAL, multiple=32)
+            geo = X.geometry(key, cam, multiple=1 if task == "glyphs" else 32)
+            for w in args.worlds.split(","):
+                t0 = time.perf_counter()
+                if task == "glyphs":
+                    r = X.run_glyphs(geo, seeds, world=w, names=names, extras=False, more=more)
+                else:
+                    r = X.run_text(geo, seeds, world=w, names=names, more=more)
+                res = r["results"]
+                res["orientations"] = labels
+                print(f"\n{key} {task} `{w}` world, {args.seeds} seeds, hand-over "
+                      f"{args.hand_over:g} deg ({time.perf_counter() - t0:.0f} s)")
+                print(report.surface_tables(res, task), flush=True)
 
 
 if __name__ == "__main__":

@@ -140,6 +140,7 @@ def with_outputs(path: Path, tensors: list[str], out: Path) -> Path:
         if t not in have:
             m.graph.output.append(onnx.helper.make_tensor_value_info(t, onnx.TensorProto.FLOAT,
                                                                      None))
+    out.parent.mkdir(parents=True, exist_ok=True)  # the cache folder of a fresh checkout
     onnx.save(m, str(out))
     return out
 

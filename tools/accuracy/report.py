@@ -14,6 +14,7 @@ NAMES = {
     "oracle": "Oracle (dense tiles)", "reference": "Perspective reference",
     "reference_alt": "Reference, other tiling", "rectconv_up_backbone": "RectConv, backbone only",
     "rectconv_up_head": "RectConv, head only", "rectconv_up_rounded": "RectConv, offsets rounded",
+    "rectconv_auto": "RectConv (orientation auto)",
 }
 MAIN = ("distorted", "rectify_persp", "rectify_cyl", "patches", "rectconv_up",
         "rectconv_image", "oracle")
@@ -405,7 +406,9 @@ def surface_tables(res: dict, task: str) -> str:
         cells = [NAMES.get(m, m), _orientation(m, res)]
         for s in surfaces:
             c = per[s]
-            if task == "glyphs":
+            if task == "glyphs" and not c["glyph_pixels"]:
+                cells.append("no glyphs")
+            elif task == "glyphs":
                 cells.append(f"{_cell(c['miou'])} / {_cell(c['fg_acc'])}")
             else:
                 n = c["tp"] + c["fn"]
@@ -430,7 +433,7 @@ def surfaces_markdown(data: dict) -> str:
     out += [f"- `{k}`: {v}" for k, v in data["layouts"].items()]
     for key, e in data["cameras"].items():
         out += ["", f"## {e['title']} (`{key}`)", "",
-                f"Optical axis {-e['axis_elevation']:.1f} deg below the horizon"
+                f"Optical axis {0.0 - e['axis_elevation']:.1f} deg below the horizon"
                 + (f" (up turned {e['up_turn']:.1f} deg about the camera's x axis)"
                    if e.get("up_turn") else "") + "."]
         for task, label in (("glyphs", "Glyph classifier"), ("text", "PP-OCRv4 detector")):

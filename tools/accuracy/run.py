@@ -111,6 +111,10 @@ def main() -> None:
                     help="write surfaces.json and surfaces.md (per-surface tables) to --out "
                          "instead of accuracy.json/.md, figures and README")
     args = ap.parse_args()
+    if args.surface_report and args.report_only:
+        data = json.loads((args.out / "surfaces.json").read_text())
+        (args.out / "surfaces.md").write_text(report.surfaces_markdown(data))
+        return
     if args.surface_report:
         surface_run(args)
         return

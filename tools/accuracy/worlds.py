@@ -100,7 +100,8 @@ class Recipe:
 LAYOUTS = {
     "upright": "every sprite upright on its tangent plane (a wall facing the camera)",
     "floor": "beyond the horizon band, sprites lie flat on the floor / ceiling, read from "
-             "the camera's side (top edge the far one); upright walls in the band",
+             "the camera's side (their up the horizontal direction away from the camera on "
+             "the floor, towards it on the ceiling); upright walls in the band",
     "road": "as floor, but the markings' up is one horizontal world direction (the optical "
             "axis made horizontal, a road's), as a vehicle camera sees road markings",
 }
