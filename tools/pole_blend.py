@@ -17,8 +17,8 @@ layouts (tools/accuracy), scored per surface (wall / floor / ceiling).
 --floor DEG: the glyphs seen more than DEG below the horizon are laid as road markings: their
 up is the camera's forward direction made horizontal (a fixed world direction) instead of the
 projection of the world's up on their tangent plane. Orientation only: the sprites stay on
-their tangent planes (the renderer has no foreshortened planes), so this is not yet the
-horizontal-surface world issue 19 asks for.
+their tangent planes; the benchmark's horizontal-surface worlds (tools/accuracy/worlds.py,
+layouts 'floor' and 'road') lay them flat, foreshortened, and --elevation runs on those.
 
 Weight w = smoothstep(angle to the pole / margin): 0 at the pole (image orientation), 1 from
 the margin on ('up'); the kernel's y axis is the image one turned by w times the signed angle

@@ -104,3 +104,31 @@ def test_tilted_camera_looks_down_as_asked(woodscape):
     assert np.degrees(np.arcsin(cam.up[2])) == pytest.approx(-50.0)
     assert cam.up[0] == pytest.approx(woodscape.up[0])
     assert cam.up[1] < 0 and 0 < turn < 90
+
+
+def test_surface_text_scores_count_each_word_once_on_its_surface():
+    """Per-surface text scores: a word is a hit on the one surface that holds most of its
+    box (also one that straddles a boundary) and neither hit nor miss elsewhere."""
+    from types import SimpleNamespace
+
+    from tools.accuracy import experiments as X
+
+    h, w = 60, 80
+    rows = np.repeat(np.arange(h)[:, None], w, axis=1)
+    surfaces = {"wall": (rows >= 20) & (rows < 40), "floor": rows >= 40, "ceiling": rows < 20}
+    geo = SimpleNamespace(surfaces=surfaces, valid=np.ones((h, w), bool))
+
+    def word(r0, r1, c0, c1):
+        full = np.zeros((h, w), bool)
+        full[r0:r1, c0:c1] = True
+        core = np.zeros((h, w), bool)
+        core[r0 + 2:r1 - 2, c0 + 3:c1 - 3] = True
+        return {"full": full, "core": core, "inside": True}
+
+    truth = [word(4, 13, 5, 30), word(36, 48, 40, 70), word(24, 32, 10, 40)]
+    prob = np.where(truth[0]["full"] | truth[1]["full"] | truth[2]["full"], 0.9, 0.0)
+    got = X.surface_text_scores(prob, geo, truth)
+    assert {k: (v["tp"], v["fp"], v["fn"]) for k, v in got.items()} == {
+        "ceiling": (1, 0, 0), "floor": (1, 0, 0), "wall": (1, 0, 0)}
+    missed = X.surface_text_scores(np.where(truth[1]["full"], 0.0, prob), geo, truth)
+    assert missed["floor"]["fn"] == 1 and missed["wall"]["fn"] == 0

@@ -342,7 +342,7 @@ def text_truth(world, cam) -> list[dict]:
         (full, inside), (core, _) = regions
         out.append({"full": polygon_mask(np.nan_to_num(full, nan=-1e6), cam.width, cam.height),
                     "core": polygon_mask(np.nan_to_num(core, nan=-1e6), cam.width, cam.height),
-                    "polygon": full, "inside": inside, "surface": s.surface})
+                    "polygon": full, "inside": inside})
     return out
 
 
@@ -420,12 +420,22 @@ def f1(c: dict, px: bool = False, prefix: str = "") -> float:
 
 
 def surface_text_scores(prob: np.ndarray, geo: Geometry, truth: list[dict]) -> dict:
-    """text_scores on each surface's pixels apart: the words of the other surfaces are
-    ignored (neither hits nor misses, and regions on them are not counted)."""
+    """text_scores on each surface's pixels apart. A word belongs to the surface mask that
+    holds most of its box (in the floor worlds: all of it; an upright world's words may
+    straddle a boundary): a surface is scored on its mask plus its own words' boxes, and
+    the words of the other surfaces are ignored (neither hits nor misses, and regions on
+    them are not counted)."""
+    home = [max(geo.surfaces, key=lambda k: int((t["full"] & geo.surfaces[k]).sum()))
+            for t in truth]
     out = {}
     for sf, mask in geo.surfaces.items():
-        own = [{**t, "inside": t["inside"] and t["surface"] == sf} for t in truth]
-        out[sf] = text_scores(prob, geo.valid & mask, own)
+        own = [{**t, "inside": t["inside"] and h == sf} for t, h in zip(truth, home,
+                                                                        strict=True)]
+        area = mask.copy()
+        for t, h in zip(truth, home, strict=True):
+            if h == sf:
+                area |= t["full"]
+        out[sf] = text_scores(prob, geo.valid & area, own)
     return out
 
 

@@ -216,10 +216,16 @@ def surface_run(args) -> None:
     out = args.out / "surfaces.json"
     data: dict = {"settings": {"seeds": seeds, "focal": FOCAL, "text_focal": TEXT_FOCAL,
                                "horizon_deg": worlds.Recipe.horizon_deg,
-                               "methods": list(names or []), "argv": sys.argv[1:]},
+                               "commands": [sys.argv[1:]]},
                   "layouts": {w: worlds.LAYOUTS[w] for w in layouts}, "cameras": {}}
-    if args.update and out.is_file():
-        data["cameras"] = json.loads(out.read_text())["cameras"]
+    if args.update and out.is_file():  # the commands accumulate, later results replace
+        prev = json.loads(out.read_text())
+        if prev["settings"]["seeds"] != seeds:
+            print(f"note: {out} has seeds {prev['settings']['seeds']}; this run's "
+                  f"{seeds} replace its results per camera, task and world")
+        data["cameras"] = prev["cameras"]
+        data["layouts"] = {**prev["layouts"], **data["layouts"]}
+        data["settings"]["commands"] = prev["settings"].get("commands", []) + [sys.argv[1:]]
     for key in args.cameras.split(","):
         title, file, full, turn = load_full(key)
         entry = data["cameras"].setdefault(key, {})
@@ -239,6 +245,7 @@ def surface_run(args) -> None:
                 else:
                     r = X.run_text(geo, seeds, world=w, names=names)
                 res = r["results"]
+                res["seeds"] = seeds
                 res.pop("confusion", None)
                 res.pop("bias", None)
                 entry.setdefault(task, {})[w] = res
