@@ -33,6 +33,7 @@ if str(ROOT) not in sys.path:
 
 from rectonnx import load_camera  # noqa: E402
 from tools.accuracy import experiments as X  # noqa: E402
+from tools.accuracy import methods as M  # noqa: E402
 from tools.accuracy.run import CALIB, CAMERAS, TEXT_FOCAL, fit  # noqa: E402
 
 BANDS = ("0-30", "30-60", "60-80", "80+")
@@ -97,6 +98,11 @@ def main() -> None:
         return
     variants = parse_variants(args.variants)
     names = ["distorted", "rectconv_up", *variants]
+
+    def more(path, cam, size, prep, taps):  # each variant: the "up" rewrite with its settings
+        return [M.rectconv(k, path, cam, size, prep, taps, orientation="up", **kw)
+                for k, kw in variants.items()]
+
     seeds = list(range(args.seeds))
     data: dict = {"seeds": seeds, "variants": variants, "cameras": {}}
     for key in args.cameras.split(","):
@@ -105,14 +111,15 @@ def main() -> None:
         entry: dict = {"title": title}
         for task in args.tasks.split(","):
             t0 = time.time()
+            kw = {"names": ("distorted", "rectconv_up"), "more": more}
             if task == "text":
                 cam = fit(full, TEXT_FOCAL, multiple=32)
-                r = X.run_text(X.geometry(key, cam, multiple=32), seeds, variants=variants)
+                r = X.run_text(X.geometry(key, cam, multiple=32), seeds, **kw)
             else:
                 cam = fit(full)
                 geo = X.geometry(key, cam)
-                r = (X.run_fidelity(geo, seeds, "fcn", variants=variants) if task == "fcn"
-                     else X.run_glyphs(geo, seeds, variants=variants))
+                r = (X.run_fidelity(geo, seeds, "fcn", **kw) if task == "fcn"
+                     else X.run_glyphs(geo, seeds, extras=False, **kw))
             entry[task] = {"size": [cam.width, cam.height],
                            "summary": summarise(task, r["results"], names),
                            "seconds": time.time() - t0}
