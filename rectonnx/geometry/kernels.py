@@ -143,8 +143,26 @@ def _regular_offsets(kernel_size: tuple[int, int], spacing: tuple[float, float],
     return np.stack([x, y], axis=-1)
 
 
-def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation):
+def _pixel_length(corners, kernel_size: tuple[int, int], spacing: tuple[float, float],
+                  dilation: tuple[float, float]) -> np.ndarray | None:
+    """Plane length of one image pixel from the regular taps' extent, given the tangent-plane
+    (x, y) of the kernel's corner taps (first row: first, last column; last row: likewise):
+    the mean of the mean width of the first and last tap rows and the mean height of the
+    first and last tap columns (over the taps' distance in pixels: a mirrored map has
+    negative spacing, never a negative length). None for a 1x1 kernel."""
+    (x00, y00), (x01, y01), (x10, y10), (x11, y11) = corners
     kh, kw = kernel_size
+    per_px = []
+    if kw > 1:
+        w = np.stack([np.hypot(x01 - x00, y01 - y00), np.hypot(x11 - x10, y11 - y10)])
+        per_px.append(w.mean(axis=0) / abs((kw - 1) * spacing[1] * dilation[1]))
+    if kh > 1:
+        h = np.stack([np.hypot(x10 - x00, y10 - y00), np.hypot(x11 - x01, y11 - y01)])
+        per_px.append(h.mean(axis=0) / abs((kh - 1) * spacing[0] * dilation[0]))
+    return np.mean(per_px, axis=0) if per_px else None
+
+
+def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation):
     rel = _regular_offsets(kernel_size, spacing, dilation)
     reg = uv[:, None, None, :] + rel
     rays, valid_t = camera.unproject(reg)
@@ -157,22 +175,11 @@ def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation
         p = rays / dot[..., None]
     px = np.sum(p * ex[:, None, None, :], axis=-1)
     py = np.sum(p * ey[:, None, None, :], axis=-1)
-    # plane length of one image pixel, from the regular taps' extent: the mean width of the
-    # first and last tap rows, and the mean height of the first and last tap columns (over
-    # the taps' distance in pixels: a mirrored map has negative spacing, never a negative
-    # length)
-    per_px = []
-    if kw > 1:
-        w = np.hypot(px[:, [0, -1], -1] - px[:, [0, -1], 0],
-                     py[:, [0, -1], -1] - py[:, [0, -1], 0]).mean(axis=1)
-        per_px.append(w / abs((kw - 1) * spacing[1] * dilation[1]))
-    if kh > 1:
-        h = np.hypot(px[:, -1, [0, -1]] - px[:, 0, [0, -1]],
-                     py[:, -1, [0, -1]] - py[:, 0, [0, -1]]).mean(axis=1)
-        per_px.append(h / abs((kh - 1) * spacing[0] * dilation[0]))
-    if not per_px:  # 1x1: nothing to rectify
+    per_px = _pixel_length([(px[:, i, j], py[:, i, j]) for i in (0, -1) for j in (0, -1)],
+                           kernel_size, spacing, dilation)
+    if per_px is None:  # 1x1: nothing to rectify
         return reg, valid
-    s = scale * np.mean(per_px, axis=0)
+    s = scale * per_px
     grid = (cb + s[:, None, None, None] * (rel[None, ..., 0:1] * ex[:, None, None, :]
                                            + rel[None, ..., 1:2] * ey[:, None, None, :]))
     out, valid_p = camera.project(grid)
@@ -349,19 +356,14 @@ def read_tap_offsets(camera: Camera, geom: ConvGeometry, tap_y: np.ndarray, tap_
             p = r / np.sum(r * c, axis=-1)[..., None]
         return np.sum(p * ex, axis=-1), np.sum(p * ey, axis=-1)
 
-    per_px = []
-    if kw > 1:  # the mean width of the first and last tap rows, as _sample_chunk
-        w = [np.hypot(*(np.subtract(plane(i, kw - 1), plane(i, 0)))) for i in (0, kh - 1)]
-        per_px.append((w[0] + w[1]) / 2 / abs((kw - 1) * sx))
-    if kh > 1:
-        h = [np.hypot(*(np.subtract(plane(kh - 1, j), plane(0, j)))) for j in (0, kw - 1)]
-        per_px.append((h[0] + h[1]) / 2 / abs((kh - 1) * sy))
+    per_px = _pixel_length([plane(i, j) for i in (0, kh - 1) for j in (0, kw - 1)],
+                           (kh, kw), (sy, sx), (1, 1))
+    if per_px is None:  # 1x1: nothing to rectify
+        return np.zeros((2, ho, wo)), np.zeros((ho, wo), bool)
     ry = (np.asarray(tap_y, dtype=np.float64) - (kh - 1) / 2) * sy
     rx = (np.asarray(tap_x, dtype=np.float64) - (kw - 1) / 2) * sx
     reg = uv + np.stack(np.broadcast_arrays(rx[None, :], ry[:, None]), -1)
-    if not per_px:  # 1x1: nothing to rectify
-        return np.zeros((2, ho, wo)), np.zeros((ho, wo), bool)
-    s = scale * np.mean(per_px, axis=0)
+    s = scale * per_px
     grid = c + s[..., None] * (rx[None, :, None] * ex + ry[:, None, None] * ey)
     pts, valid_p = camera.project(grid)
     valid &= valid_p & np.isfinite(s)

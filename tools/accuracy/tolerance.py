@@ -31,10 +31,10 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from rectonnx import load_camera  # noqa: E402
 from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import methods as M  # noqa: E402
-from tools.accuracy.run import CALIB, CAMERAS, TEXT_FOCAL, fit  # noqa: E402
+from tools.accuracy.figures import FONT  # noqa: E402
+from tools.accuracy.run import TEXT_FOCAL, fit, load_full  # noqa: E402
 
 BANDS = ("0-30", "30-60", "60-80", "80+")
 
@@ -106,8 +106,7 @@ def main() -> None:
     seeds = list(range(args.seeds))
     data: dict = {"seeds": seeds, "variants": variants, "cameras": {}}
     for key in args.cameras.split(","):
-        title, file, index = CAMERAS[key]
-        full = load_camera(CALIB / file, index)
+        title, _, full, _ = load_full(key)
         entry: dict = {"title": title}
         for task in args.tasks.split(","):
             t0 = time.time()
@@ -174,7 +173,7 @@ def figure(data: dict, bench: list[Path], path: Path) -> None:
     w, h, m = 720, 420, 80
     img = Image.new("RGB", (w, h), "white")
     d = ImageDraw.Draw(img)
-    font = ImageFont.truetype("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", 13)
+    font = ImageFont.truetype(FONT, 13)
     xs = [p[1] for p in pts]
     ys = [p[2] for p in pts] + [dist]
     x0, x1 = min(xs + [1.0]) - 0.1, max(xs + [1.0]) + 0.1
