@@ -7,8 +7,9 @@ reference evaluator on the rewritten graph.
 The reference evaluator's own DeformConv loops in Python over every output element (hours on
 this model), so the graph is evaluated with a vectorised DeformConv (tests/fast_deform_conv)
 that is itself checked against onnx's on random cases here; every other op is onnx's. The
-default suite evaluates a 160x128 camera (a few seconds); the 640x480 evaluation, and one
-with onnx's own DeformConv on a 32x32 camera, are marked slow.
+default suite evaluates a 160x128 camera (a few seconds); the 640x480 evaluation, and
+onnx's own DeformConv on every DeformConv of the 160x128 rewrite (a sample of its channels),
+are marked slow.
 """
 
 from __future__ import annotations
@@ -172,10 +173,92 @@ def test_ppocr_rewritten_graph_agrees_with_the_reference_evaluator_640x480(camer
     assert logits <= 1e-4 and prob <= 1e-3, (prob, logits)
 
 
+def _channel_sample(x, w, group: int, offset_group: int):
+    """(x, w, group) of a DeformConv cut down to a few channels: the first and last group
+    (group=1: the first and last input channel, or one of each offset group) and the first
+    and last output channel of each. The offsets keep their offset groups."""
+    c, o = x.shape[1], w.shape[0]
+    if group == 1:
+        per = c // offset_group
+        cin = sorted({0, c - 1}) if offset_group == 1 else [g * per for g in
+                                                             range(offset_group)]
+        outs = sorted({0, o - 1})
+        return x[:, cin], w[outs][:, cin], 1
+    assert offset_group == 1, "grouped DeformConv with offset groups: not sampled here"
+    cg, opg = c // group, o // group
+    groups = sorted({0, group - 1})
+    cin = [g * cg + i for g in groups for i in range(cg)]
+    outs = [g * opg + i for g in groups for i in sorted({0, opg - 1})]
+    return x[:, cin], w[outs], len(groups)
+
+
+def _window(x, off, mask, attrs: dict, corner: bool, size: int = 6):
+    """(x, offsets, mask) of a DeformConv cut down to a size x size window of its output,
+    at the top-left or the bottom-right corner (where the fisheye's offsets are largest):
+    the input is cropped at a multiple of the stride, so that every tap samples the same
+    activation as in the whole problem wherever the crop holds it (zero outside, as the
+    operator's own padding)."""
+    k, s = attrs["kernel_shape"], attrs.get("strides", [1, 1])
+    d, p = attrs.get("dilations", [1, 1]), attrs.get("pads", [0, 0, 0, 0])
+    ho, wo = off.shape[2:]
+    cut = []
+    for ax in (0, 1):
+        n = min(size, (ho, wo)[ax])
+        start = (ho, wo)[ax] - n if corner else 0
+        length = (n - 1) * s[ax] + d[ax] * (k[ax] - 1) + 1 - p[ax] - p[ax + 2]
+        lo = start * s[ax]
+        assert length >= 1 and lo + length <= x.shape[2 + ax]
+        cut.append((slice(start, start + n), slice(lo, lo + length)))
+    (oy, iy), (ox, ix) = cut
+    return (x[:, :, iy, ix], off[:, :, oy, ox].copy(),
+            None if mask is None else mask[:, :, oy, ox])
+
+
 @pytest.mark.slow
-def test_ppocr_at_32x32_agrees_with_onnx_own_deform_conv(camera640):
-    """No helper at all: onnx's own DeformConv, on the camera resized to 32x32 (5 to 8
-    minutes on two cores)."""
-    prob, logits = _agreement(rewrite(str(MODEL), camera640.resized(32, 32)), 32, 32,
-                              new_ops=())
-    assert logits <= 1e-4 and prob <= 1e-3, (prob, logits)
+def test_ppocr_deform_convs_agree_with_onnx_own_deform_conv(camera640):
+    """No helper at all where it matters: every DeformConv of PP-OCRv4 rewritten for the
+    160x128 camera, fed the inputs it receives from the text image (offsets, weights and
+    activations of the real model), gives the same output under onnx's own DeformConv as
+    under the vectorised one, on a sample: two 6x6 output windows (top-left, bottom-right)
+    and a few channels of each (onnx's own loops in Python over every channel pair, output
+    pixel and tap). With the whole-graph agreements above (vectorised DeformConv, every
+    other op onnx's), the rewritten graph agrees with onnx's reference semantics."""
+    seen: list[tuple[str, list[np.ndarray], dict]] = []
+
+    class Recording(DeformConv):
+        op_domain = ""
+
+        def _run(self, X, W, offset, B=None, mask=None, **attrs):
+            seen.append((self.onnx_node.name, [X, W, offset, B, mask], attrs))
+            return super()._run(X, W, offset, B, mask, **attrs)
+
+    Recording.__name__ = "DeformConv"
+    model = rewrite(str(MODEL), camera640.resized(160, 128))
+    ReferenceEvaluator(model, new_ops=[Recording]).run(None, {"x": text_image(160, 128)})
+    assert len(seen) == sum(n.op_type == "DeformConv" for n in model.graph.node) >= 20
+    moved = 0.0
+    for name, (x, w, off, _, mask), attrs in seen:
+        attrs = {k: v for k, v in attrs.items() if v is not None}
+        moved = max(moved, float(np.abs(off).max()))
+        xs, ws, attrs["group"] = _channel_sample(x, w, attrs.get("group", 1),
+                                                 attrs.get("offset_group", 1))
+        for corner in (False, True):
+            xc, oc, mc = _window(xs, off, mask, attrs, corner)
+            feeds = {"x": xc, "w": ws, "off": oc}
+            names = ["x", "w", "off"]
+            if mc is not None:
+                feeds["m"] = mc
+                names += ["", "m"]
+            node = helper.make_node("DeformConv", names, ["y"], **attrs)
+            g = helper.make_graph(
+                [node], "g", [helper.make_tensor_value_info(n, TensorProto.FLOAT, None)
+                              for n in names if n],
+                [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)])
+            m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 19)])
+            theirs = ReferenceEvaluator(m).run(None, feeds)[0]
+            ours = ReferenceEvaluator(m, new_ops=[DeformConv]).run(None, feeds)[0]
+            scale = np.abs(theirs).max()
+            where = f"{name} {'bottom-right' if corner else 'top-left'}"
+            assert scale > 0, where
+            assert np.abs(ours - theirs).max() <= 1e-5 * scale, where
+    assert moved > 1.0  # the offsets are the fisheye's, not zeros

@@ -7,8 +7,9 @@ rectified on both sides, and the rewrite changes the output by far more than the
 
 The default suite runs LR-ASPP MobileNetV3 (both exporters) and the backbone-only /
 head-only ablation on DeepLabV3 MobileNetV3 (LR-ASPP's head is all 1x1) at 161x224; every
-model x exporter at 241x320 is `slow` (tools/run_zoo.py prints the table), and so are the
-detection architectures (zoo.DETECTION) at 320x242 and an FPN at 1280x966.
+segmentation model x exporter at 241x320 is `slow` (tools/run_zoo.py prints the table), and
+so are FCOS and the detection architectures (zoo.DETECTION) at 320x242 (with `check`) and an
+FPN at 1280x966.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def test_backbone_only_and_head_only_ablation(include, exclude, woodscape, workd
 
 @pytest.mark.slow
 @pytest.mark.parametrize("exporter", zoo.EXPORTERS)
-@pytest.mark.parametrize("name", zoo.MODELS)
+@pytest.mark.parametrize("name", zoo.SEGMENTATION)  # FCOS: with the detectors below
 def test_zoo_equals_torch_reference(name, exporter, woodscape, workdir):
     _check(zoo.run(name, exporter, woodscape, SLOW_SIZE, workdir))
 

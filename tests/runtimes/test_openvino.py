@@ -153,7 +153,8 @@ def test_check_runs_in_openvino(tmp_path):
 # ---------------------------------------------------------------- the zoo, -m slow
 
 # the sizes of the zoo tests (tests/reference/test_zoo.py), whose dynamo exports are shared
-ZOO_SIZES = {**{n: (241, 320) for n in zoo.MODELS}, **{n: (242, 320) for n in zoo.DETECTION}}
+ZOO_SIZES = {**{n: (241, 320) for n in zoo.SEGMENTATION},
+             **{n: (242, 320) for n in (*zoo.DETECTION, "fcos_resnet50_fpn")}}
 
 
 @pytest.mark.slow
