@@ -131,6 +131,18 @@ def auto_choice(path: str) -> dict:
     return {"choice": m.choice, "sensitivity": m.value, "angles": m.angles}
 
 
+def band_confusions(pred: np.ndarray, gt: np.ndarray, bands: dict[str, np.ndarray],
+                    n: int) -> dict[str, np.ndarray]:
+    """One confusion matrix per incidence-angle band (metrics.confusion over the band's
+    pixels): the bands partition the valid pixels, so these add up to the image's."""
+    return {b: metrics.confusion(pred, gt, mask, n) for b, mask in bands.items()}
+
+
+def band_scores(conf: dict[str, np.ndarray]) -> dict:
+    """seg_scores of each band's pooled confusion, with the band's pixel count."""
+    return {b: {**metrics.seg_scores(c), "pixels": int(c.sum())} for b, c in conf.items()}
+
+
 def _surface_scores(conf: dict[str, np.ndarray]) -> dict:
     return {k: {**metrics.seg_scores(c), "pixels": int(c.sum()),
                 "glyph_pixels": int(c[1:].sum())} for k, c in conf.items()}
@@ -234,7 +246,8 @@ def _finish_stats(st: dict) -> dict:
 def run_glyphs(geo: Geometry, seeds: list[int], log=print, world: str = "upright",
                names: tuple[str, ...] | None = None, extras: bool = True, more=None) -> dict:
     """The glyph classifier under every method: confusion matrices (pooled over seeds),
-    per-seed scores, glyph-pixel accuracy by band and per surface, and logit statistics
+    per-seed scores, glyph-pixel accuracy and mIoU by band (`band_scores`: each band's
+    pooled confusion) and per surface, and logit statistics
     (`extras`: those and the interpolation-only control). `world`: the worlds' layout."""
     path = str(models.GLYPH_MODEL)
     recipe = replace(worlds.GLYPHS, layout=world)
@@ -250,6 +263,7 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print, world: str = "upright
     conf: dict[str, np.ndarray] = {}
     per_seed: dict[str, list] = {}
     band_acc: dict[str, dict[str, list]] = {}
+    band_conf: dict[str, dict[str, np.ndarray]] = {}
     seconds: dict[str, list] = {}
     stats: dict[str, dict] = {}
     example = {}
@@ -278,6 +292,9 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print, world: str = "upright
             for sf, mask in geo.surfaces.items():
                 per[sf] = per.get(sf, 0) + metrics.confusion(lab, fish.labels, mask, n)
             per_seed.setdefault(name, []).append(metrics.seg_scores(c))
+            bc = band_conf.setdefault(name, {})
+            for band, cb in band_confusions(lab, fish.labels, geo.bands, n).items():
+                bc[band] = bc.get(band, 0) + cb
             for band, mask in geo.bands.items():
                 fg = mask & (fish.labels > 0)
                 band_acc.setdefault(name, {}).setdefault(band, []).append(
@@ -302,6 +319,7 @@ def run_glyphs(geo: Geometry, seeds: list[int], log=print, world: str = "upright
            "surfaces": {k: _surface_scores(v) for k, v in surf_conf.items()},
            "surface_pixels": {k: int(m.sum()) for k, m in geo.surfaces.items()},
            "per_seed": per_seed, "band_acc": band_acc, "seconds": seconds, "bias": bias,
+           "band_scores": {k: band_scores(v) for k, v in band_conf.items()},
            "tile_scores": {k: metrics.seg_scores(v) for k, v in tile_conf.items()}}
     if names is not None and "rectconv_auto" in names:
         res["auto"] = auto_choice(path)

@@ -154,6 +154,40 @@ def _glyph_table(gl: dict, methods) -> str:
     return "\n".join(rows)
 
 
+def gap_closed(m: float, distorted: float, target: float) -> float:
+    """Share of the Distorted -> target gap that `m` closes: (m - d) / (t - d); nan where
+    there is no gap (t <= d): a share of nothing is not a number."""
+    g = target - distorted
+    return (m - distorted) / g if np.isfinite(g) and g > 0 else float("nan")
+
+
+def band_gap_table(gl: dict, methods) -> str:
+    """Glyph mIoU per band (each band's pooled confusion), and for RectConv rows the share
+    of the Distorted -> Oracle gap closed per band (and, in brackets, of the Distorted ->
+    perspective reference gap)."""
+    bs = gl.get("band_scores", {})
+    rows = ["| method | " + " | ".join(f"mIoU {b}" for b in BANDS) + " | "
+            + " | ".join(f"gap closed {b}" for b in BANDS) + " |", "|" + "---|" * 9]
+    d, o, r = bs.get("distorted"), bs.get("oracle"), bs.get("reference")
+    for m in methods:
+        if m not in bs:
+            continue
+        cells = [_cell(bs[m][b]["miou"]) for b in BANDS]
+        for b in BANDS:
+            if not m.startswith("rectconv") or d is None or o is None:
+                cells.append("-")
+                continue
+            v = bs[m][b]["miou"]
+            g = gap_closed(v, d[b]["miou"], o[b]["miou"])
+            cell = "-" if not np.isfinite(g) else f"{100 * g:.0f}%"
+            if r is not None:
+                gr = gap_closed(v, d[b]["miou"], r[b]["miou"])
+                cell += f" ({'-' if not np.isfinite(gr) else f'{100 * gr:.0f}%'})"
+            cells.append(cell)
+        rows.append(f"| {NAMES.get(m, m)} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def _bias_table(gl: dict) -> str:
     bias = gl.get("bias", {})
     rows = ["| output | pixels | " + " | ".join(f"top logit {b}" for b in ("all",) + BANDS)
@@ -296,6 +330,11 @@ def camera_section(key: str, e: dict, figs: str = "figures") -> str:
                   "accuracy on glyph pixels):", "",
                   _glyph_table(e["glyphs"], MAIN + ("rectconv_up_backbone", "rectconv_up_head",
                                                     "rectconv_up_rounded", "reference")), "",
+                  *(["Glyph mIoU by band and share of the Distorted -> Oracle gap closed "
+                     "(RectConv rows; in brackets: of the Distorted -> perspective reference "
+                     "gap):", "", band_gap_table(e["glyphs"], MAIN + (
+                         "rectconv_up_backbone", "rectconv_up_head", "rectconv_up_rounded",
+                         "reference")), ""] if "band_scores" in e["glyphs"] else []),
                   "Interpolation bias (glyph model; mean winning logit and top-1 minus top-2 "
                   "margin):", "", _bias_table(e["glyphs"]), ""]
     if "counts" in e.get("text", {}):
