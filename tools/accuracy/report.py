@@ -361,7 +361,8 @@ def task_done(e: dict, task: str) -> bool:
 SURFACES_POINTER = ("Worlds with glyphs and words on the floor and the ceiling, a tilted "
                     "camera, per-surface tables with the kernel orientation (`auto` "
                     "included): docs/accuracy_surfaces.md (`run.py --surface-report`) and "
-                    "docs/orientation.md.")
+                    "docs/orientation.md. The glyph mIoU gap by band, and the kernel-scale "
+                    "attempts: docs/glyph_gap.md.")
 
 
 def markdown(data: dict) -> str:
