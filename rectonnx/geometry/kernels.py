@@ -23,7 +23,7 @@ image orientation has no such pole (it follows the lens's local x direction ever
 
 Locations where any regular tap, the centre, or a rectified tap falls outside the camera's
 valid domain (or a tap is 90 degrees or more from the centre) keep the regular kernel: their
-offsets are zero, and `LayerOffsets.fallback` counts them.
+offsets are zero, and `LayerOffsets.fallback` is their share.
 
 Size bound: a layer's stored field is at most `MAX_FIELD_BYTES`. The interpolation error
 grows with the kernel (the offsets of the outer taps of a k x k kernel scale with k), so for

@@ -18,7 +18,7 @@ class LayerReport:
     converted: bool
     reason: str = ""
     max_offset: float = 0.0
-    fallback: int = 0
+    fallback: float = 0.0  # share of output locations that kept the regular kernel
     formulation: str = "Conv"
     offsets: str = ""
     offsets_step: int = 0  # output pixels between stored offset nodes (1 = dense)

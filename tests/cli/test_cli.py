@@ -84,6 +84,32 @@ def test_json_summary_validates_against_the_documented_schema(tmp_path, capsys):
         jsonschema.validate({k: v for k, v in doc.items() if k != "layers"}, schema)
 
 
+def test_json_summary_of_a_camera_with_fallbacks_validates(tmp_path, capsys):
+    """A lens whose unprojection domain ends inside the image (double sphere, alpha > 0.5,
+    a short focal): the corners' kernels keep the regular shape, and `--json` reports each
+    layer's fallback as the share of its locations, valid under the schema (a count there
+    would not be)."""
+    jsonschema = pytest.importorskip("jsonschema")
+    from rectonnx.cameras.base import Camera
+    from rectonnx.cameras.double_sphere import DoubleSphereLens
+    from rectonnx.cameras.formats.native import dumps
+
+    cam = Camera(DoubleSphereLens(-0.2, 0.65), 64, 48, np.diag([15.0, 15.0]),
+                 np.array([31.5, 23.5]))
+    calib = tmp_path / "bounded.json"
+    calib.write_text(dumps(cam))
+    schema = json.loads((ROOT / "docs" / "rewrite_summary.schema.json").read_text())
+    code, stdout, _ = run_cli(capsys, "rewrite", MODEL, calib, tmp_path / "o.onnx",
+                              "--input-size", "64x48", "--json", "-q")
+    assert code == 0
+    doc = json.loads(stdout)
+    jsonschema.validate(doc, schema)
+    shares = [la["fallback"] for la in doc["layers"] if la["converted"]]
+    assert all(0 <= f <= 1 for f in shares) and any(0 < f < 1 for f in shares), shares
+    with pytest.raises(jsonschema.ValidationError):  # a count of locations is refused
+        jsonschema.validate(dict(doc, layers=[dict(doc["layers"][0], fallback=12)]), schema)
+
+
 def _subparsers(parser):
     import argparse
 
