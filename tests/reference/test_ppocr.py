@@ -98,6 +98,19 @@ def test_ppocr_rewrites_for_640x480_and_runs_with_a_dynamic_batch(camera640):
     assert one.max() > 0.5  # and still find text-like responses
 
 
+def _both_deform_convs(names: list[str], feeds: dict, **attrs):
+    """(onnx's own, the vectorised) output of one DeformConv node with these inputs ('' for
+    an absent one) and attributes, each run by onnx's reference evaluator."""
+    node = helper.make_node("DeformConv", names, ["y"], **attrs)
+    g = helper.make_graph([node], "g", [helper.make_tensor_value_info(n, TensorProto.FLOAT,
+                                                                      None)
+                                        for n in names if n],
+                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 19)])
+    return (ReferenceEvaluator(m).run(None, feeds)[0],
+            ReferenceEvaluator(m, new_ops=[DeformConv]).run(None, feeds)[0])
+
+
 @pytest.mark.parametrize("case", [
     dict(group=1, og=1, k=(3, 3), s=(1, 1), d=(1, 1), pads=(1, 1, 1, 1), bias=True,
          mask=False),
@@ -126,16 +139,9 @@ def test_fast_deform_conv_equals_onnx_reference(case):
         feeds["m"] = rng.random((2, case["og"] * k[0] * k[1], ho, wo)).astype(np.float32)
     while names[-1] == "":
         names.pop()
-    node = helper.make_node("DeformConv", names, ["y"], kernel_shape=list(k), strides=list(s),
-                            dilations=list(d), pads=list(p), group=case["group"],
-                            offset_group=case["og"])
-    g = helper.make_graph([node], "g", [helper.make_tensor_value_info(n, TensorProto.FLOAT,
-                                                                      None)
-                                        for n in names if n],
-                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)])
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 19)])
-    theirs = ReferenceEvaluator(m).run(None, feeds)[0]
-    ours = ReferenceEvaluator(m, new_ops=[DeformConv]).run(None, feeds)[0]
+    theirs, ours = _both_deform_convs(names, feeds, kernel_shape=list(k), strides=list(s),
+                                      dilations=list(d), pads=list(p), group=case["group"],
+                                      offset_group=case["og"])
     np.testing.assert_allclose(ours, theirs, atol=1e-5 * np.abs(theirs).max())
 
 
@@ -249,14 +255,7 @@ def test_ppocr_deform_convs_agree_with_onnx_own_deform_conv(camera640):
             if mc is not None:
                 feeds["m"] = mc
                 names += ["", "m"]
-            node = helper.make_node("DeformConv", names, ["y"], **attrs)
-            g = helper.make_graph(
-                [node], "g", [helper.make_tensor_value_info(n, TensorProto.FLOAT, None)
-                              for n in names if n],
-                [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)])
-            m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 19)])
-            theirs = ReferenceEvaluator(m).run(None, feeds)[0]
-            ours = ReferenceEvaluator(m, new_ops=[DeformConv]).run(None, feeds)[0]
+            theirs, ours = _both_deform_convs(names, feeds, **attrs)
             scale = np.abs(theirs).max()
             where = f"{name} {'bottom-right' if corner else 'top-left'}"
             assert scale > 0, where

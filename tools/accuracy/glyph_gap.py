@@ -29,12 +29,10 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
-
 from tools.accuracy import experiments as X  # noqa: E402
 from tools.accuracy import layer_scale as L  # noqa: E402
 from tools.accuracy.render import central_focal  # noqa: E402
-from tools.accuracy.report import gap_closed  # noqa: E402
+from tools.accuracy.report import gap_closed, pct  # noqa: E402
 from tools.accuracy.run import fit, load_full  # noqa: E402
 
 CAMERAS = "woodscape,t265,tumvi,ocam,woodscape_down50"
@@ -109,8 +107,13 @@ def write_markdown(path: Path, data: dict) -> None:
     path.write_text(markdown(data) + "\n" + kept)
 
 
-def _pct(v: float) -> str:
-    return "-" if not np.isfinite(v) else f"{100 * v:.0f}%"
+BASE_METHODS = {"distorted", "rectconv_up", "oracle", "reference"}
+
+
+def attempt_names(data: dict) -> list[str]:
+    """The attempts measured on any camera (every method but the baseline's)."""
+    return sorted({m for e in data["cameras"].values() for m in e["band_scores"]}
+                  - BASE_METHODS)
 
 
 def gap_table(data: dict) -> str:
@@ -123,15 +126,14 @@ def gap_table(data: dict) -> str:
             d, r, o, ref = (bs[m][b]["miou"] for m in ("distorted", "rectconv_up", "oracle",
                                                       "reference"))
             rows.append(f"| {key} | {b} | {e['band_pixels'][b]} | {d:.3f} | {r:.3f} | "
-                        f"{o:.3f} | {ref:.3f} | {_pct(gap_closed(r, d, o))} | "
-                        f"{_pct(gap_closed(r, d, ref))} |")
+                        f"{o:.3f} | {ref:.3f} | {pct(gap_closed(r, d, o))} | "
+                        f"{pct(gap_closed(r, d, ref))} |")
     return "\n".join(rows)
 
 
 def attempts_table(data: dict) -> str:
     """Per attempt, camera and band: mIoU, its change from RectConv (up), and gap closed."""
-    names = sorted({m for e in data["cameras"].values() for m in e["band_scores"]}
-                   - {"distorted", "rectconv_up", "oracle", "reference"})
+    names = attempt_names(data)
     head = ["attempt"] + [f"{k} {b}" for k in data["cameras"] for b in GAP_BANDS]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m in ["rectconv_up"] + names:
@@ -145,7 +147,7 @@ def attempts_table(data: dict) -> str:
                 v, d, o = bs[m][b]["miou"], bs["distorted"][b]["miou"], bs["oracle"][b]["miou"]
                 delta = "" if m == "rectconv_up" else \
                     f" ({v - bs['rectconv_up'][b]['miou']:+.3f})"
-                cells.append(f"{v:.3f}{delta} {_pct(gap_closed(v, d, o))}")
+                cells.append(f"{v:.3f}{delta} {pct(gap_closed(v, d, o))}")
         rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
@@ -153,8 +155,7 @@ def attempts_table(data: dict) -> str:
 def inner_table(data: dict) -> str:
     """What each attempt does to the bands the criterion leaves out (0-30, 30-60): its mIoU
     change from RectConv (up) there, per camera."""
-    names = sorted({m for e in data["cameras"].values() for m in e["band_scores"]}
-                   - {"distorted", "rectconv_up", "oracle", "reference"})
+    names = attempt_names(data)
     head = ["attempt"] + [f"{k} 0-30 / 30-60" for k in data["cameras"]]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m in names:
@@ -187,7 +188,8 @@ def markdown(data: dict) -> str:
             "seeds; gap closed = (m - Distorted) / (target - Distorted), target the Oracle "
             f"(dense tiles) or the perspective reference. The issue's bar: >= "
             f"{TARGET:.0%} in 60-80 and 80+ on every camera.", "", gap_table(data), ""]
-    if any(len(e["band_scores"]) > 4 for e in data["cameras"].values()):
+    names = attempt_names(data)
+    if names:
         out += ["Attempts (mIoU, change from RectConv (up) in brackets, gap closed to the "
                 "Oracle; `stem<a>_rest<b>`: scale a for the stem, b for every deeper layer, "
                 "`stem<s>_rest<s>` is one --scale s; `rf<f>`: the spacing measured over f x "
@@ -196,8 +198,6 @@ def markdown(data: dict) -> str:
                 attempts_table(data), "",
                 "The same attempts in the inner bands (mIoU change from RectConv (up)):", "",
                 inner_table(data), ""]
-        names = sorted({m for e in data["cameras"].values() for m in e["band_scores"]}
-                       - {"distorted", "rectconv_up", "oracle", "reference"})
         out += [f"- `{n}` lifts both bands on every camera: "
                 f"{'yes' if lifts_everywhere(data, n) else 'no'}" for n in names]
     return "\n".join(out) + "\n"

@@ -18,6 +18,9 @@ NAMES = {
 }
 MAIN = ("distorted", "rectify_persp", "rectify_cyl", "patches", "rectconv_up",
         "rectconv_image", "oracle")
+# the glyph tables' rows: the main methods, the ablation, the rounding control, the reference
+GLYPH_ROWS = MAIN + ("rectconv_up_backbone", "rectconv_up_head", "rectconv_up_rounded",
+                     "reference")
 BANDS = ("0-30", "30-60", "60-80", "80+")
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 
@@ -161,6 +164,11 @@ def gap_closed(m: float, distorted: float, target: float) -> float:
     return (m - distorted) / g if np.isfinite(g) and g > 0 else float("nan")
 
 
+def pct(v: float) -> str:
+    """A share as a whole percentage; '-' where it is not a number (no gap)."""
+    return "-" if not np.isfinite(v) else f"{100 * v:.0f}%"
+
+
 def band_gap_table(gl: dict, methods) -> str:
     """Glyph mIoU per band (each band's pooled confusion), and for RectConv rows the share
     of the Distorted -> Oracle gap closed per band (and, in brackets, of the Distorted ->
@@ -178,11 +186,9 @@ def band_gap_table(gl: dict, methods) -> str:
                 cells.append("-")
                 continue
             v = bs[m][b]["miou"]
-            g = gap_closed(v, d[b]["miou"], o[b]["miou"])
-            cell = "-" if not np.isfinite(g) else f"{100 * g:.0f}%"
+            cell = pct(gap_closed(v, d[b]["miou"], o[b]["miou"]))
             if r is not None:
-                gr = gap_closed(v, d[b]["miou"], r[b]["miou"])
-                cell += f" ({'-' if not np.isfinite(gr) else f'{100 * gr:.0f}%'})"
+                cell += f" ({pct(gap_closed(v, d[b]['miou'], r[b]['miou']))})"
             cells.append(cell)
         rows.append(f"| {NAMES.get(m, m)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
@@ -328,13 +334,11 @@ def camera_section(key: str, e: dict, figs: str = "figures") -> str:
     if "scores" in e.get("glyphs", {}):
         lines += ["Glyph classifier (pooled confusion over seeds; glyph acc by band: "
                   "accuracy on glyph pixels):", "",
-                  _glyph_table(e["glyphs"], MAIN + ("rectconv_up_backbone", "rectconv_up_head",
-                                                    "rectconv_up_rounded", "reference")), "",
+                  _glyph_table(e["glyphs"], GLYPH_ROWS), "",
                   *(["Glyph mIoU by band and share of the Distorted -> Oracle gap closed "
                      "(RectConv rows; in brackets: of the Distorted -> perspective reference "
-                     "gap):", "", band_gap_table(e["glyphs"], MAIN + (
-                         "rectconv_up_backbone", "rectconv_up_head", "rectconv_up_rounded",
-                         "reference")), ""] if "band_scores" in e["glyphs"] else []),
+                     "gap):", "", band_gap_table(e["glyphs"], GLYPH_ROWS), ""]
+                    if "band_scores" in e["glyphs"] else []),
                   "Interpolation bias (glyph model; mean winning logit and top-1 minus top-2 "
                   "margin):", "", _bias_table(e["glyphs"]), ""]
     if "counts" in e.get("text", {}):
