@@ -162,6 +162,17 @@ def _pixel_length(corners, kernel_size: tuple[int, int], spacing: tuple[float, f
     return np.mean(per_px, axis=0) if per_px else None
 
 
+def _on_plane(rays: np.ndarray, c: np.ndarray, ex: np.ndarray, ey: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y) of rays carried onto the tangent plane at c by central projection
+    (p = r / (r . c)), in the plane's basis ex, ey (all broadcast over the leading axes),
+    and r . c itself: a ray is on the plane's side only where it is positive."""
+    dot = np.sum(rays * c, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = rays / dot[..., None]
+    return np.sum(p * ex, axis=-1), np.sum(p * ey, axis=-1), dot
+
+
 def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation):
     rel = _regular_offsets(kernel_size, spacing, dilation)
     reg = uv[:, None, None, :] + rel
@@ -169,12 +180,8 @@ def _sample_chunk(camera, uv, kernel_size, spacing, dilation, scale, orientation
     c, valid_c = camera.unproject(uv)
     ex, ey, ok_b = _basis(camera, uv, c, orientation, spacing)
     cb = c[:, None, None, :]
-    dot = np.sum(rays * cb, axis=-1)
+    px, py, dot = _on_plane(rays, cb, ex[:, None, None, :], ey[:, None, None, :])
     valid = valid_c & ok_b & np.all(valid_t & (dot > 1e-9), axis=(1, 2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        p = rays / dot[..., None]
-    px = np.sum(p * ex[:, None, None, :], axis=-1)
-    py = np.sum(p * ey[:, None, None, :], axis=-1)
     per_px = _pixel_length([(px[:, i, j], py[:, i, j]) for i in (0, -1) for j in (0, -1)],
                            kernel_size, spacing, dilation)
     if per_px is None:  # 1x1: nothing to rectify
@@ -350,14 +357,9 @@ def read_tap_offsets(camera: Camera, geom: ConvGeometry, tap_y: np.ndarray, tap_
             r = lattice[i:i + ho, j:j + wo]
             valid &= valid_l[i:i + ho, j:j + wo] & (np.sum(r * c, axis=-1) > 1e-9)
 
-    def plane(i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-        r = lattice[i:i + ho, j:j + wo]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            p = r / np.sum(r * c, axis=-1)[..., None]
-        return np.sum(p * ex, axis=-1), np.sum(p * ey, axis=-1)
-
-    per_px = _pixel_length([plane(i, j) for i in (0, kh - 1) for j in (0, kw - 1)],
-                           (kh, kw), (sy, sx), (1, 1))
+    corners = [_on_plane(lattice[i:i + ho, j:j + wo], c, ex, ey)[:2]
+               for i in (0, kh - 1) for j in (0, kw - 1)]
+    per_px = _pixel_length(corners, (kh, kw), (sy, sx), (1, 1))
     if per_px is None:  # 1x1: nothing to rectify
         return np.zeros((2, ho, wo)), np.zeros((ho, wo), bool)
     ry = (np.asarray(tap_y, dtype=np.float64) - (kh - 1) / 2) * sy

@@ -61,12 +61,9 @@ def _plane_length(camera, uv, c, ex, ey, kernel_size, spacing, dilation):
     every tap has a ray within 90 degrees of the centre ray c."""
     rays, ok = camera.unproject(uv[:, None, None, :]
                                 + kernels._regular_offsets(kernel_size, spacing, dilation))
-    dot = np.sum(rays * c[:, None, None, :], axis=-1)
+    px, py, dot = kernels._on_plane(rays, c[:, None, None, :], ex[:, None, None, :],
+                                    ey[:, None, None, :])
     ok = np.all(ok & (dot > 1e-9), axis=(1, 2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        p = rays / dot[..., None]
-    px = np.sum(p * ex[:, None, None, :], axis=-1)
-    py = np.sum(p * ey[:, None, None, :], axis=-1)
     return kernels._pixel_length([(px[:, i, j], py[:, i, j]) for i in (0, -1) for j in (0, -1)],
                                  kernel_size, spacing, dilation), ok
 
