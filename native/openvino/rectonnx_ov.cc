@@ -42,7 +42,7 @@ class TbbParallel final : public rectonnx::Parallel {
 
 struct Attributes {
   std::vector<int64_t> kernel_shape, strides, pads, dilations;
-  int64_t group = 1, offset_group = 1, upsample_offsets = 0;
+  int64_t group = 1, offset_group = 1, upsample_offsets = 0, channels_last = 0;
 
   void visit(ov::AttributeVisitor& v) {
     v.on_attribute("kernel_shape", kernel_shape);
@@ -52,13 +52,14 @@ struct Attributes {
     v.on_attribute("group", group);
     v.on_attribute("offset_group", offset_group);
     v.on_attribute("upsample_offsets", upsample_offsets);
+    v.on_attribute("channels_last", channels_last);
   }
   // The window; kernel_shape from the weight where the node does not give it.
   rectonnx::Window window(const std::vector<int64_t>& wshape) const {
     std::vector<int64_t> ks = kernel_shape;
     if (ks.empty() && wshape.size() == 4) ks = {wshape[2], wshape[3]};
     return rectonnx::Window::from_lists(ks, strides, pads, dilations, group, offset_group,
-                                        upsample_offsets);
+                                        upsample_offsets, channels_last);
   }
 };
 
@@ -80,12 +81,25 @@ void spatial(const rectonnx::Window& w, const ov::PartialShape& x, ov::Dimension
              ov::Dimension* wd) {
   *h = ov::Dimension::dynamic();
   *wd = ov::Dimension::dynamic();
-  if (x.rank().is_static() && x.size() == 4 && x[2].is_static() && x[3].is_static()) {
+  const size_t r = size_t(w.row_axis());
+  if (x.rank().is_static() && x.size() == 4 && x[r].is_static() && x[r + 1].is_static()) {
     int64_t oh = 0, ow = 0;
-    w.out_size(x[2].get_length(), x[3].get_length(), &oh, &ow);
+    w.out_size(x[r].get_length(), x[r + 1].get_length(), &oh, &ow);
     *h = oh;
     *wd = ow;
   }
+}
+
+// (N, C, H, W), or (N, H, W, C) for a channels-last window
+ov::PartialShape layout(const rectonnx::Window& w, ov::Dimension b, ov::Dimension c,
+                        ov::Dimension h, ov::Dimension wd) {
+  return w.channels_last ? ov::PartialShape{b, h, wd, c} : ov::PartialShape{b, c, h, wd};
+}
+
+// The channel dim of a partial input shape in the window's layout (dynamic if unknown)
+ov::Dimension in_channels(const rectonnx::Window& w, const ov::PartialShape& x) {
+  if (!x.rank().is_static() || x.size() != 4) return ov::Dimension::dynamic();
+  return x[size_t(w.channel_axis())];
 }
 
 class RectConv : public ov::op::Op {
@@ -104,8 +118,9 @@ class RectConv : public ov::op::Op {
     if (ws.is_static())
       for (const auto& d : ws) wshape.push_back(d.get_length());
     ov::Dimension b = ov::Dimension::dynamic(), o = ov::Dimension::dynamic(), h, w;
+    rectonnx::Window win;
     try {
-      rectonnx::Window win = attrs_.window(wshape);
+      win = attrs_.window(wshape);
       spatial(win, xs, &h, &w);
     } catch (const rectonnx::KernelError& e) {
       NODE_VALIDATION_CHECK(this, false, e.what());
@@ -114,7 +129,7 @@ class RectConv : public ov::op::Op {
     if (ws.rank().is_static() && ws.size() == 4) o = ws[0];
     constant_ = is_constant(input_value(1)) && is_constant(input_value(2)) &&
                 (get_input_size() < 4 || is_constant(input_value(3)));
-    set_output_type(0, get_input_element_type(0), ov::PartialShape{b, o, h, w});
+    set_output_type(0, get_input_element_type(0), layout(win, b, o, h, w));
   }
   std::shared_ptr<ov::Node> clone_with_new_inputs(const ov::OutputVector& args) const override {
     auto n = std::make_shared<RectConv>(args, attrs_);
@@ -131,15 +146,14 @@ class RectConv : public ov::op::Op {
       rectonnx::TensorView x = view(inputs[0]), wt = view(inputs[1]), off = view(inputs[2]), b;
       const bool has_b = inputs.size() > 3;
       if (has_b) b = view(inputs[3]);
-      rectonnx::check_input(x.shape, -1, "X");
+      const rectonnx::Window win = attrs_.window(wt.shape);
+      int64_t c = 0, h = 0, w = 0;
+      win.input_dims(x.shape, &c, &h, &w);
       if (has_b && (b.shape.size() != 1 || wt.shape.empty() || b.shape[0] != wt.shape[0]))
         throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
       auto k = cache_->get_or_make(
-          {x.shape[1], x.shape[2], x.shape[3]}, {&wt, has_b ? &b : nullptr, &off},
-          [&] {
-            return rectonnx::RectConv(attrs_.window(wt.shape), x.shape[1], x.shape[2],
-                                      x.shape[3], wt, has_b ? b.data : nullptr, off);
-          },
+          {c, h, w}, {&wt, has_b ? &b : nullptr, &off},
+          [&] { return rectonnx::RectConv(win, c, h, w, wt, has_b ? b.data : nullptr, off); },
           constant_);
       std::vector<int64_t> ys = k->output_shape(x.shape[0]);
       outputs[0].set_shape(ov::Shape(ys.begin(), ys.end()));
@@ -235,19 +249,22 @@ class RectSum : public ov::op::Op {
     NODE_VALIDATION_CHECK(this, attrs_.group == 1, "RectSum has no group");
     const ov::PartialShape& xs = get_input_partial_shape(0);
     ov::Dimension b = ov::Dimension::dynamic(), c = ov::Dimension::dynamic(), h, w;
+    rectonnx::Window win;
     try {
-      spatial(attrs_.window({}), xs, &h, &w);
+      win = attrs_.window({});
+      spatial(win, xs, &h, &w);
     } catch (const rectonnx::KernelError& e) {
       NODE_VALIDATION_CHECK(this, false, e.what());
     }
     if (xs.rank().is_static() && xs.size() == 4) {
       b = xs[0];
       const int64_t K = attrs_.kernel_shape[0] * attrs_.kernel_shape[1];
-      if (xs[1].is_static() && K > 0) c = xs[1].get_length() / K;
+      const ov::Dimension xc = in_channels(win, xs);
+      if (xc.is_static() && K > 0) c = xc.get_length() / K;
     }
     constant_ = is_constant(input_value(1)) &&
                 (get_input_size() < 3 || is_constant(input_value(2)));
-    set_output_type(0, get_input_element_type(0), ov::PartialShape{b, c, h, w});
+    set_output_type(0, get_input_element_type(0), layout(win, b, c, h, w));
   }
   std::shared_ptr<ov::Node> clone_with_new_inputs(const ov::OutputVector& args) const override {
     auto n = std::make_shared<RectSum>(args, attrs_);
@@ -264,16 +281,15 @@ class RectSum : public ov::op::Op {
       rectonnx::TensorView x = view(inputs[0]), off = view(inputs[1]), bias;
       const bool has_b = inputs.size() > 2;
       if (has_b) bias = view(inputs[2]);
-      rectonnx::check_input(x.shape, -1, "X");
-      const int64_t K = attrs_.kernel_shape[0] * attrs_.kernel_shape[1];
-      if (has_b && (bias.shape.size() != 1 || K <= 0 || bias.shape[0] * K != x.shape[1]))
+      const rectonnx::Window win = attrs_.window({});
+      int64_t c = 0, h = 0, w = 0;
+      win.input_dims(x.shape, &c, &h, &w);
+      const int64_t K = win.taps();
+      if (has_b && (bias.shape.size() != 1 || K <= 0 || bias.shape[0] * K != c))
         throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
       auto k = cache_->get_or_make(
-          {x.shape[1], x.shape[2], x.shape[3]}, {&off, has_b ? &bias : nullptr},
-          [&] {
-            return rectonnx::RectSum(attrs_.window({}), x.shape[1], x.shape[2], x.shape[3],
-                                     has_b ? bias.data : nullptr, off);
-          },
+          {c, h, w}, {&off, has_b ? &bias : nullptr},
+          [&] { return rectonnx::RectSum(win, c, h, w, has_b ? bias.data : nullptr, off); },
           constant_);
       std::vector<int64_t> ys = k->output_shape(x.shape[0]);
       outputs[0].set_shape(ov::Shape(ys.begin(), ys.end()));
@@ -369,6 +385,7 @@ Attributes read(const ov::frontend::NodeContext& ctx) {
   a.group = ctx.get_attribute<int64_t>("group", 1);
   a.offset_group = ctx.get_attribute<int64_t>("offset_group", 1);
   a.upsample_offsets = ctx.get_attribute<int64_t>("upsample_offsets", 0);
+  a.channels_last = ctx.get_attribute<int64_t>("channels_last", 0);
   return a;
 }
 

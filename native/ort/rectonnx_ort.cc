@@ -186,13 +186,14 @@ rectonnx::Window read_window(const OrtKernelInfo* info, Kind kind, bool* kernel_
   const int64_t group = get_int(info, "group", 1);
   const int64_t og = get_int(info, "offset_group", 1);
   const int64_t up = get_int(info, "upsample_offsets", 0);
+  const int64_t cl = get_int(info, "channels_last", 0);
   const char* op = kind == Kind::kSum ? "RectSum" : "RectSample";
   if ((kind == Kind::kSample || kind == Kind::kSum) && !*kernel_given)
     throw rectonnx::KernelError(std::string(op) + " needs kernel_shape");
   if (!*kernel_given) ks = {1, 1};  // replaced by the weight's once it is known
   if ((kind == Kind::kSample || kind == Kind::kSum) && group != 1)
     throw rectonnx::KernelError(std::string(op) + " has no group, got " + std::to_string(group));
-  return rectonnx::Window::from_lists(ks, st, pads, dil, group, og, up);
+  return rectonnx::Window::from_lists(ks, st, pads, dil, group, og, up, cl);
 }
 
 // The kernel's window with the weight's kernel size where kernel_shape is not given.
@@ -213,10 +214,11 @@ std::shared_ptr<const rectonnx::RectConv> make_conv(Kernel& k, const std::vector
     if (b->shape.size() != 1 || w.shape.empty() || b->shape[0] != w.shape[0])
       throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
   }
-  std::vector<int64_t> dims{xs[1], xs[2], xs[3]};
+  std::vector<int64_t> dims(3);
+  k.win.input_dims(xs, &dims[0], &dims[1], &dims[2]);
   return k.conv.get_or_make(dims, {&w, b, &off}, [&] {
-    return rectonnx::RectConv(conv_window(k, w), xs[1], xs[2], xs[3], w, b ? b->data : nullptr,
-                              off);
+    return rectonnx::RectConv(conv_window(k, w), dims[0], dims[1], dims[2], w,
+                              b ? b->data : nullptr, off);
   });
 }
 
@@ -232,11 +234,12 @@ std::shared_ptr<const rectonnx::RectSum> make_sum(Kernel& k, const std::vector<i
                                                   const rectonnx::TensorView& off,
                                                   const rectonnx::TensorView* b) {
   const int64_t K = k.win.taps();
-  if (b && (b->shape.size() != 1 || K < 1 || b->shape[0] * K != xs[1]))
+  std::vector<int64_t> dims(3);
+  k.win.input_dims(xs, &dims[0], &dims[1], &dims[2]);
+  if (b && (b->shape.size() != 1 || K < 1 || b->shape[0] * K != dims[0]))
     throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
-  std::vector<int64_t> dims{xs[1], xs[2], xs[3]};
   return k.sum.get_or_make(dims, {&off, b}, [&] {
-    return rectonnx::RectSum(k.win, xs[1], xs[2], xs[3], b ? b->data : nullptr, off);
+    return rectonnx::RectSum(k.win, dims[0], dims[1], dims[2], b ? b->data : nullptr, off);
   });
 }
 
@@ -338,13 +341,15 @@ OrtStatus* ORT_API_CALL compute(void* kernel, OrtKernelContext* ctx) {
     const OrtValue* xv = nullptr;
     check(g_api->KernelContext_GetInput(ctx, 0, &xv));
     rectonnx::TensorView x = view(xv, "X");
-    if (k.kind != Kind::kGather) rectonnx::check_input(x.shape, -1, "X");
+    if (k.kind != Kind::kGather) rectonnx::check_input(x.shape, -1, "X", k.win.channel_axis());
     const int64_t batch = x.shape.empty() ? 0 : x.shape[0];
     OrtParallel par(ctx);
     OrtValue* yv = nullptr;
     void* ydata = nullptr;
     auto fits = [&](const rectonnx::Geometry& g) {
-      return g.channels == x.shape[1] && g.in_h == x.shape[2] && g.in_w == x.shape[3];
+      int64_t c = 0, h = 0, w = 0;
+      k.win.input_dims(x.shape, &c, &h, &w);
+      return g.channels == c && g.in_h == h && g.in_w == w;
     };
     auto input = [&](size_t i, const char* what, rectonnx::TensorView* t, bool int32 = false) {
       size_t n = 0;
@@ -524,11 +529,16 @@ OrtStatus* ORT_API_CALL infer_shape(const OrtCustomOp* op, OrtShapeInferContext*
     if (ks.size() != 2 || ks[0] <= 0 || ks[1] <= 0) return;  // the kernel refuses it
     rectonnx::Window win = rectonnx::Window::from_lists(
         ks, st, pads, dil, d->kind == Kind::kConv ? shape_int(ctx, "group", 1) : 1,
-        shape_int(ctx, "offset_group", 1), shape_int(ctx, "upsample_offsets", 0));
-    if (d->kind == Kind::kSample) channels = x.dims[1] > 0 ? x.dims[1] * win.taps() : -1;
-    if (d->kind == Kind::kSum) channels = x.dims[1] > 0 ? x.dims[1] / win.taps() : -1;
-    std::vector<int64_t> out{x.dims[0], channels, -1, -1};
-    if (x.dims[2] > 0 && x.dims[3] > 0) win.out_size(x.dims[2], x.dims[3], &out[2], &out[3]);
+        shape_int(ctx, "offset_group", 1), shape_int(ctx, "upsample_offsets", 0),
+        shape_int(ctx, "channels_last", 0));
+    const size_t ca = size_t(win.channel_axis()), ra = size_t(win.row_axis());
+    const int64_t xc = x.dims[ca];
+    if (d->kind == Kind::kSample) channels = xc > 0 ? xc * win.taps() : -1;
+    if (d->kind == Kind::kSum) channels = xc > 0 ? xc / win.taps() : -1;
+    std::vector<int64_t> out{x.dims[0], -1, -1, -1};
+    out[ca] = channels;
+    if (x.dims[ra] > 0 && x.dims[ra + 1] > 0)
+      win.out_size(x.dims[ra], x.dims[ra + 1], &out[ra], &out[ra + 1]);
     set_output(ctx, out, {x.symbols[0], "", "", ""});
   });
 }

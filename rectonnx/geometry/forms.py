@@ -120,15 +120,30 @@ COST_MODELS["openvino-epyc-avx2-2026-12-22"] = {
                         "macs": 2.462e-08, "groups": 1.055e-05},
     "mix+RectSum": {"macs": 2.306e-08, "samples": 3.583e-07, "plan": 0.0001235,
                     "copied": 1.334e-07}}
+# OpenVINO again, on a quiet machine (python -m tools.bench.kernels --fit --runs 7 --runtime
+# openvino, 2026-12-22 04:35, load average 0.4-1.7 on 2 cores with nothing else running; the
+# fit's residuals 0.8-1.2x on most layers): the table above was fitted with other jobs running,
+# and its plan coefficients (0.12 us per tap and pixel for mix+RectSum) kept PP-OCRv4's neck
+# (96 -> 24 3x3 at 120x160) in DeformConv, 20.5 ms here against 14.0 ms for mix+RectSum
+COST_MODELS["openvino-epyc-avx2-2026-12-22-quiet"] = {
+    "DeformConv": {"samples": 5.403e-07, "macs": 1.634e-08, "groups": 2.449e-06,
+                   "plan": 1.853e-05, "grouped_macs": 3.657e-06},
+    "mix+sample": {"macs": 1.58e-08, "samples": 2.291e-06, "plan": 3.945e-06},
+    "RectConv": {"samples": 0.0, "macs": 1.978e-07, "plan": 0.0, "copied": 1.191e-06},
+    "RectSample+Conv": {"samples": 1.356e-06, "plan": 2.208e-07, "copied": 0.0,
+                        "macs": 1.214e-08, "groups": 1.806e-05},
+    "mix+RectSum": {"macs": 1.164e-08, "samples": 7.289e-07, "plan": 6.861e-06,
+                    "copied": 1.161e-06}}
 DEFAULT_COST_MODEL = "epyc-avx2-2026-12-21"
 # the runtime each table was measured in (a --kernels rewrite takes its target's)
 COST_MODEL_RUNTIMES = {"epyc-avx2-2026-12-21": "onnxruntime",
                        "onnxruntime-epyc-avx2-2026-12-22": "onnxruntime",
-                       "openvino-epyc-avx2-2026-12-22": "openvino"}
+                       "openvino-epyc-avx2-2026-12-22": "openvino",
+                       "openvino-epyc-avx2-2026-12-22-quiet": "openvino"}
 # --kernels: the table of each runtime's exact forms, the kernels' included, where
 # `cost_model` is not given (settings.Settings.build)
 KERNEL_COST_MODELS: dict[str, str] = {"onnxruntime": "onnxruntime-epyc-avx2-2026-12-22",
-                                      "openvino": "openvino-epyc-avx2-2026-12-22"}
+                                      "openvino": "openvino-epyc-avx2-2026-12-22-quiet"}
 # auto takes the tiled form only where it is predicted faster by this factor (the
 # `tiled_margin` setting): the fit underpredicts tiled layers by up to 2.6x, and without the
 # margin auto at 0.5-1 px made LR-ASPP (483x640) 3.65-3.69x its original against 3.27x exact

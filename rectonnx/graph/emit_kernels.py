@@ -20,6 +20,13 @@ fields are upsampled and concatenated in-graph as graph/emit.py does (constants,
 onnxruntime before the kernel is made). `kernel_offsets` writes the offsets;
 `replace_conv_kernel` either form; `declare_domain` the model's opset import.
 
+For OpenVINO (`channels_last`) the fused and mixed forms' kernel takes and gives
+channels-last tensors (attribute channels_last=1), between a Transpose to NHWC and one back
+to NCHW: OpenVINO's CPU plugin keeps its tensors channels-last and hands a custom op plain
+NCHW ones, so without them it reorders each kernel's input and output (and the kernel
+copies them into its own channels-last layout); with them it folds both Transposes into
+its layout and the kernel reads its input as it is (measured on PP-OCRv4, docs/kernels.md).
+
 A third form, "mixed" (`replace_conv_mixed_sum`), is mix+sample (graph/emit.py) with the
 kernels' sampling: a 1x1 Conv mixes the C inputs into T * O channels (tap t's O outputs,
 its weight the Conv's reordered in-graph), then RectSum samples each tap's block at that
@@ -87,18 +94,47 @@ def _window_attrs(win: Window, offsets: KernelOffsets) -> dict:
             "upsample_offsets": int(offsets.upsample)}
 
 
+NHWC, NCHW = [0, 2, 3, 1], [0, 3, 1, 2]  # the Transposes around a channels-last kernel
+
+
+def _transpose(v: ir.Value, perm: list[int], base: str, what: str, taken: set[str]) -> ir.Node:
+    n = ir.node("Transpose", [v], {"perm": perm}, name=unique_name(f"{base}/{what}", taken))
+    n.outputs[0].name = unique_name(f"{base}_{what}", taken)
+    return n
+
+
+def _swap(graph: ir.Graph, conv: ir.Node, before: list[ir.Node], kernel: ir.Node,
+          channels_last: bool, taken: set[str]) -> None:
+    """Put `before` and `kernel` where `conv` was; with `channels_last` the kernel's input
+    (its first) comes through a Transpose to NHWC and its output goes back to NCHW through
+    another (module docstring)."""
+    made = [*before, kernel]
+    y = kernel.outputs[0]
+    if channels_last:
+        base = conv.name or "conv"
+        tin = _transpose(kernel.inputs[0], NHWC, base, "channels_last", taken)
+        kernel.replace_input_with(0, tin.outputs[0])
+        tout = _transpose(y, NCHW, base, "channels_first", taken)
+        made = [*before, tin, kernel, tout]
+        y = tout.outputs[0]
+    ir.convenience.replace_nodes_and_values(graph, conv, [conv], made, [conv.outputs[0]], [y])
+
+
 def replace_conv_fused(graph: ir.Graph, conv: ir.Node, offsets: KernelOffsets,
-                       win: Window) -> ir.Node:
-    """Swap `conv` for a RectConv with the same weight, bias and attributes (same name)."""
+                       win: Window, channels_last: bool = False,
+                       taken: set[str] | None = None) -> ir.Node:
+    """Swap `conv` for a RectConv with the same weight, bias and attributes (same name);
+    `channels_last`: the RectConv's between Transposes (`_swap`)."""
     x, w = conv.inputs[0], conv.inputs[1]
     b = conv.inputs[2] if len(conv.inputs) > 2 else None
     attrs = {**_window_attrs(win, offsets), "group": conv.attributes.get_int("group", 1)}
+    if channels_last:
+        attrs["channels_last"] = 1
     inputs = [x, w, offsets.value] + ([b] if b is not None else [])
     new = ir.node(RECT_CONV, inputs, attrs, domain=DOMAIN, name=conv.name, doc_string=(
         "RectConv (native kernel): was a Conv; offsets are constant, computed from the camera "
         "calibration"))
-    ir.convenience.replace_nodes_and_values(graph, conv, [conv], [new], [conv.outputs[0]],
-                                            [new.outputs[0]])
+    _swap(graph, conv, [], new, channels_last, taken if taken is not None else set())
     return new
 
 
@@ -174,9 +210,11 @@ def _matmul(graph: ir.Graph, conv: ir.Node, sample: ir.Node, w: ir.Value, b: ir.
 
 
 def replace_conv_mixed_sum(graph: ir.Graph, conv: ir.Node, offsets: KernelOffsets,
-                           win: Window, wshape, taken: set[str]) -> ir.Node:
+                           win: Window, wshape, taken: set[str], channels_last: bool = False
+                           ) -> ir.Node:
     """Swap `conv` (group 1) for the mixing 1x1 Conv and RectSum (module docstring); returns
-    the RectSum (the Conv's name)."""
+    the RectSum (the Conv's name); `channels_last`: the RectSum's between Transposes
+    (`_swap`)."""
     x, w = conv.inputs[0], conv.inputs[1]
     b = conv.inputs[2] if len(conv.inputs) > 2 else None
     o, c, kh, kw = (int(v) for v in wshape)
@@ -195,14 +233,14 @@ def replace_conv_mixed_sum(graph: ir.Graph, conv: ir.Node, offsets: KernelOffset
               "tap_weights")
     mix = node("Conv", [x, tr.outputs[0]], {"kernel_shape": [1, 1]}, "taps")
     attrs = {k: v for k, v in _window_attrs(win, offsets).items() if k != "offset_group"}
+    if channels_last:
+        attrs["channels_last"] = 1
     new = ir.node(RECT_SUM, [mix.outputs[0], offsets.value] + ([b] if b is not None else []),
                   attrs, domain=DOMAIN, name=conv.name, doc_string=(
                       "RectSum (native kernel, mixed form): was a Conv; samples each tap's "
                       "mixed channels at offsets computed from the camera calibration and sums "
                       "them"))
-    graph.insert_before(conv, [tw, tr, mix])
-    ir.convenience.replace_nodes_and_values(graph, conv, [conv], [new], [conv.outputs[0]],
-                                            [new.outputs[0]])
+    _swap(graph, conv, [tw, tr, mix], new, channels_last, taken)
     return new
 
 
@@ -217,15 +255,17 @@ def default_form(wshape, group: int) -> str:
 
 def replace_conv_kernel(graph: ir.Graph, conv: ir.Node, offsets: KernelOffsets, win: Window,
                         wshape, taken: set[str], form: str | None = None,
-                        matmul_out: tuple[int, int] | None = None) -> ir.Node:
+                        matmul_out: tuple[int, int] | None = None,
+                        channels_last: bool = False) -> ir.Node:
     """Swap `conv` for the kernels' `form` ("fused", "sampled" or "mixed"; None:
     `default_form`);
-    `matmul_out`: the output's (Ho, Wo), for a sampled form whose GEMM is a MatMul."""
+    `matmul_out`: the output's (Ho, Wo), for a sampled form whose GEMM is a MatMul;
+    `channels_last`: the fused and mixed forms' kernel between Transposes (`_swap`)."""
     form = form or default_form(wshape, conv.attributes.get_int("group", 1))
     if form == "fused":
-        return replace_conv_fused(graph, conv, offsets, win)
+        return replace_conv_fused(graph, conv, offsets, win, channels_last, taken)
     if form == "sampled":
         return replace_conv_sampled(graph, conv, offsets, win, wshape, taken, matmul_out)
     if form == "mixed":
-        return replace_conv_mixed_sum(graph, conv, offsets, win, wshape, taken)
+        return replace_conv_mixed_sum(graph, conv, offsets, win, wshape, taken, channels_last)
     raise ValueError(f"unknown kernels form {form!r}; choose from {', '.join(FORMS)}")

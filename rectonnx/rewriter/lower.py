@@ -348,9 +348,9 @@ def _lower_kernel(node: ir.Node, win, geom: ConvGeometry, los: list[LayerOffsets
     declare_domain(ctx.graph)
     form = {"RectConv": "fused", "RectSample+Conv": "sampled", "mix+RectSum": "mixed"}[
         formulation]
-    matmul = geom.out_size if s.target == "openvino" else None  # emit_kernels._matmul
+    openvino = s.target == "openvino"  # a MatMul (emit_kernels._matmul), channels-last
     replace_conv_kernel(node.graph, node, ko, win, weight_shape(ctx.shapes, node.inputs[1]),
-                        ctx.taken, form, matmul)
+                        ctx.taken, form, geom.out_size if openvino else None, openvino)
     ctx.made[node.name] = entry
     entry.offsets = ko.value.name
     entry.cameras = ko.cameras

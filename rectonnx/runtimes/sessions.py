@@ -16,6 +16,7 @@ import os
 import re
 import tempfile
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -97,15 +98,22 @@ def _model_source(model: onnx.ModelProto | bytes | str | Path) -> bytes | str:
 
 
 def open_session(model: onnx.ModelProto | bytes | str | Path, runtime: str = "onnxruntime",
-                 *, threads: int | None = None, profile: bool = False) -> Session:
+                 *, threads: int | None = None, profile: bool = False,
+                 static_shape: Sequence[int] | None = None) -> Session:
     """Open `model` (a proto, its bytes, or a path: a path keeps external data beside it)
-    in `runtime` on the CPU. `threads` None: the runtime's default."""
+    in `runtime` on the CPU. `threads` None: the runtime's default. `static_shape`
+    (OpenVINO only): the model's input reshaped to this shape before it is compiled, as
+    OpenVINO advises for its CPU plugin (a dynamic batch keeps it from folding layout
+    changes, such as the Transposes around the kernels' channels-last ops)."""
     _known(runtime)
     if threads is not None and threads < 1:
         raise RectonnxError(f"--threads must be at least 1, got {threads}")
+    if static_shape is not None and runtime != "openvino":
+        raise RectonnxError("a static input shape is OpenVINO's (Model.reshape); "
+                            f"{runtime} runs the model's own shapes")
     src = _model_source(model)
     if runtime == "openvino":
-        return _openvino_session(src, threads, profile)
+        return _openvino_session(src, threads, profile, static_shape)
     return _onnxruntime_session(src, threads, profile)
 
 
@@ -155,7 +163,8 @@ def _onnxruntime_session(src: bytes | str, threads: int | None, profile: bool) -
                    op_times if profile else None)
 
 
-def _openvino_session(src: bytes | str, threads: int | None, profile: bool) -> Session:
+def _openvino_session(src: bytes | str, threads: int | None, profile: bool,
+                      static_shape: Sequence[int] | None = None) -> Session:
     ov = _openvino()
     core = ov.Core()
     if uses_kernels(src):
@@ -165,6 +174,12 @@ def _openvino_session(src: bytes | str, threads: int | None, profile: bool) -> S
     except Exception as e:  # OpenVINO raises RuntimeError and its own types
         raise RectonnxError(f"OpenVINO cannot read the model: {' '.join(str(e).split())[:400]}"
                             ) from None
+    if static_shape is not None:
+        try:
+            model.reshape(list(static_shape))
+        except Exception as e:  # OpenVINO raises RuntimeError and its own types
+            raise RectonnxError(f"OpenVINO cannot reshape the model to {list(static_shape)}: "
+                                f"{' '.join(str(e).split())[:300]}") from None
     config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": "f32", "PERFORMANCE_HINT": "LATENCY"}
     if threads is not None:
         config["INFERENCE_NUM_THREADS"] = threads

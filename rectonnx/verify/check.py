@@ -200,14 +200,15 @@ def _kernel_layers(model: onnx.ModelProto) -> list[KernelLayer]:
     for n in g.node:
         if n.domain != DOMAIN:
             continue
+        x, y = _channels_first(n, users, made)
         if n.op_type == RECT_CONV:
             w = _const_array(model, n.input[1])
             b = _const_array(model, n.input[3]) if len(n.input) > 3 and n.input[3] else None
             if w is None:
                 raise RectonnxError(f"RectConv '{n.name}': its weight is not a constant")
-            out.append(KernelLayer(n, None, n.input[0], n.output[0], w, b, "RectConv"))
+            out.append(KernelLayer(n, None, x, y, w, b, "RectConv"))
         elif n.op_type == RECT_SUM:
-            mix = made.get(n.input[0])
+            mix = made.get(x)
             tw = made.get(mix.input[1]) if mix is not None and mix.op_type == "Conv" else None
             tw = made.get(tw.input[0]) if tw is not None and tw.op_type == "Reshape" else None
             w = _const_array(model, tw.input[0]) if tw is not None and \
@@ -216,7 +217,7 @@ def _kernel_layers(model: onnx.ModelProto) -> list[KernelLayer]:
                 raise RectonnxError(f"RectSum '{n.name}': not fed by the 1x1 Conv of a "
                                     "reordered constant weight that rectonnx rewrite writes")
             b = _const_array(model, n.input[2]) if len(n.input) > 2 and n.input[2] else None
-            out.append(KernelLayer(n, None, mix.input[0], n.output[0], w, b, "mix+RectSum"))
+            out.append(KernelLayer(n, None, mix.input[0], y, w, b, "mix+RectSum"))
         elif n.op_type == RECT_SAMPLE:
             layer = _sampled_layer(model, n, users, made)
             if layer is None:
@@ -225,6 +226,26 @@ def _kernel_layers(model: onnx.ModelProto) -> list[KernelLayer]:
                                     "rewrite writes")
             out.append(layer)
     return out
+
+
+def _channels_first(n: onnx.NodeProto, users: dict, made: dict) -> tuple[str, str]:
+    """A kernel node's input and output as NCHW tensors: its own, or for a channels-last
+    node (channels_last=1, rectonnx rewrite --target openvino) the input of the Transpose
+    to NHWC before it and the output of the Transpose back after it; a RectonnxError where
+    they are not there."""
+    if not any(a.name == "channels_last" and a.i == 1 for a in n.attribute):
+        return n.input[0], n.output[0]
+    before, after = made.get(n.input[0]), users.get(n.output[0], [])
+
+    def perm(t: onnx.NodeProto | None) -> list[int] | None:
+        if t is None or t.op_type != "Transpose":
+            return None
+        return next((list(a.ints) for a in t.attribute if a.name == "perm"), None)
+
+    if perm(before) != [0, 2, 3, 1] or len(after) != 1 or perm(after[0]) != [0, 3, 1, 2]:
+        raise RectonnxError(f"{n.op_type} '{n.name}': channels-last, but not between the "
+                            "Transposes to NHWC and back that rectonnx rewrite writes")
+    return before.input[0], after[0].output[0]
 
 
 def _sampled_layer(model: onnx.ModelProto, n: onnx.NodeProto, users: dict, made: dict

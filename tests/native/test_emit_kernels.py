@@ -5,8 +5,9 @@ emit.py (offsets upsampled and expanded / tiled in-graph, DeformConv) and once w
 emit_kernels.py (the stored fields straight into RectConv / RectSample), from the same
 offsets (geometry.kernels.layer_offsets, the WoodScape camera); the two agree within 1e-4
 of the output's scale in onnxruntime and OpenVINO, at a dynamic batch, for a rig (one field
-per camera, and a rig whose fields differ in step) and for a fleet model (offsets as inputs).
-Node names stay readable."""
+per camera, and a rig whose fields differ in step) and for a fleet model (offsets as inputs),
+and channels-last (the fused and mixed forms between Transposes, as for OpenVINO) in both
+runtimes. Node names stay readable."""
 
 from __future__ import annotations
 
@@ -67,10 +68,12 @@ def shapes_of(proto: onnx.ModelProto) -> dict:
 
 
 def rewritten(cameras, how: str, steps: list[int | None] | None = None,
-              fleet: bool = False) -> tuple[onnx.ModelProto, dict]:
+              fleet: bool = False, forms: dict[str, str] | None = None,
+              channels_last: bool = False) -> tuple[onnx.ModelProto, dict]:
     """The network with every Conv rectified for `cameras` (a rig: element b is camera
-    b % n) by emit.py ("deformconv") or emit_kernels.py ("kernels"); `steps` fixes each
-    camera's field step. Returns the model and, for a fleet model, the stored fields to
+    b % n) by emit.py ("deformconv") or emit_kernels.py ("kernels": each layer in its
+    default form or the one `forms` names, `channels_last` as for OpenVINO); `steps` fixes
+    each camera's field step. Returns the model and, for a fleet model, the stored fields to
     feed."""
     proto = network()
     shapes = shapes_of(proto)
@@ -94,7 +97,9 @@ def rewritten(cameras, how: str, steps: list[int | None] | None = None,
             tuple(node.inputs[1].const_value.shape)
         if how == "kernels":
             ko = emit_kernels.kernel_offsets(g, fields, st, out_hw, name, taken, fleet)
-            emit_kernels.replace_conv_kernel(g, node, ko, win, wshape, taken)
+            emit_kernels.replace_conv_kernel(g, node, ko, win, wshape, taken,
+                                             (forms or {}).get(node.name),
+                                             channels_last=channels_last)
         else:
             off, stored = emit.offsets_value(g, fields, st, out_hw, name, taken, fleet)
             if batch is None:
@@ -120,9 +125,11 @@ def cameras(woodscape):
     return [c.resized(W, H) for c in woodscape_rig(woodscape)]
 
 
-def compare(cameras, batch: int, runtime: str = "onnxruntime", **kw) -> None:
+def compare(cameras, batch: int, runtime: str = "onnxruntime", forms=None,
+            channels_last: bool = False, **kw) -> None:
     ref, feeds = rewritten(cameras, "deformconv", **kw)
-    mine, feeds2 = rewritten(cameras, "kernels", **kw)
+    mine, feeds2 = rewritten(cameras, "kernels", forms=forms, channels_last=channels_last,
+                             **kw)
     x = np.random.default_rng(batch).random((batch, 3, H, W), dtype=np.float32)
     a = open_session(ref).run({"x": x, **feeds})["y"]
     s = open_session(mine, runtime)
@@ -156,6 +163,37 @@ def test_kernels_rewrite_of_a_fleet_model(ort_kernels, cameras):
 
 def test_kernels_rewrite_in_openvino(ov_kernels, cameras):
     compare(cameras[:2], batch=4, runtime="openvino", steps=[4, 4])
+
+
+MIXED = {"stem": "mixed", "dense": "mixed"}  # the group-1 layers in the mixed form
+
+
+@pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
+def test_channels_last_kernels_equal_the_deformconv_rewrite(request, cameras, runtime):
+    """OpenVINO's layout (emit_kernels' channels_last): the fused and mixed forms between
+    Transposes, for a rig at a dynamic batch, in both runtimes."""
+    request.getfixturevalue("ov_kernels" if runtime == "openvino" else "ort_kernels")
+    compare(cameras[:2], batch=4, runtime=runtime, steps=[4, 4], forms=MIXED,
+            channels_last=True)
+
+
+def test_channels_last_kernels_sit_between_transposes(ort_kernels, cameras):
+    mine, _ = rewritten(cameras[:1], "kernels", steps=[4], forms=MIXED, channels_last=True)
+    nodes = {n.name: n for n in mine.graph.node}
+    perm = {n.name: list(n.attribute[0].ints) for n in mine.graph.node
+            if n.op_type == "Transpose"}
+    for name in ("stem", "dw3", "dense", "dw5"):  # fused and mixed
+        node = nodes[name]
+        assert node.op_type in ("RectConv", "RectSum")
+        assert [a.i for a in node.attribute if a.name == "channels_last"] == [1]
+        assert perm[f"{name}/channels_last"] == [0, 2, 3, 1]
+        assert perm[f"{name}/channels_first"] == [0, 3, 1, 2]
+        assert node.input[0] == nodes[f"{name}/channels_last"].output[0]
+        assert nodes[f"{name}/channels_first"].input[0] == node.output[0]
+    # the sampled form (RectSample, NCHW only) stays as it is
+    assert "grouped/channels_last" not in nodes
+    assert not [a for a in nodes["grouped/sample"].attribute if a.name == "channels_last"]
+    onnx.checker.check_model(mine)
 
 
 def test_kernel_nodes_are_named_for_their_layers(ort_kernels, cameras):

@@ -275,6 +275,11 @@ def test_ppocr_with_kernels_equals_its_standard_rewrite_640x480(ort_kernels, woo
     ppocr_agrees(woodscape, (480, 640))
 
 
+def test_ppocr_with_kernels_for_openvino_equals_its_standard_rewrite(ov_kernels, woodscape):
+    """--target openvino: the channels-last kernels between Transposes, in OpenVINO."""
+    ppocr_agrees(woodscape, (128, 160), "openvino")
+
+
 def random_agrees(seed: int, camera, tmp_path) -> None:
     c = random_cnn.case(seed)
     path = tmp_path / f"random_{seed}.onnx"
@@ -421,23 +426,50 @@ def test_check_compares_the_kernel_layers_and_catches_tampered_offsets(ort_kerne
     assert "offsets" in failed and {"dw3", "dense"} <= failed
 
 
+@pytest.mark.parametrize("form", forms.KERNEL_FORMULATIONS)
 def test_check_of_an_openvino_kernels_model_in_openvino(ov_kernels, woodscape, tmp_path,
-                                                       monkeypatch):
+                                                       monkeypatch, form):
     """--target openvino: the sampled form's GEMM is a MatMul (group 1) or a 1x1 Conv
-    (grouped); check reads both as the layer they compute, in OpenVINO."""
+    (grouped), the fused and mixed forms' kernels are channels-last between Transposes;
+    check reads each as the layer it computes, in OpenVINO."""
     src = tmp_path / "net.onnx"
     onnx.save(network(), src)
     cam = woodscape.resized(W, H)
-    name = forced(monkeypatch, "RectSample+Conv", "openvino")
+    name = forced(monkeypatch, form, "openvino")
     out = tmp_path / "k.onnx"
     rectonnx.save_model(rectonnx.rewrite(str(src), cam, kernels=True, target="openvino",
                                          cost_model=name), out)
-    ops = [n.op_type for n in onnx.load(out).graph.node]
-    assert ops.count("MatMul") == sum(c[6] == 1 for c in CONVS)  # the group-1 layers
+    model = onnx.load(out)
+    ops = [n.op_type for n in model.graph.node]
+    kernel = [n for n in model.graph.node if n.domain == "ai.rectonnx"]
+    if form == "RectSample+Conv":
+        assert ops.count("MatMul") == sum(c[6] == 1 for c in CONVS)  # the group-1 layers
+    else:  # channels-last, each between two Transposes
+        assert all([a.i for a in n.attribute if a.name == "channels_last"] == [1]
+                   for n in kernel if n.op_type != "RectSample")
+        assert ops.count("Transpose") >= 2 * sum(n.op_type != "RectSample" for n in kernel)
     res = rectonnx.check(src, cam, out, runtime="openvino", use_torch=False)
     assert res.ok, [i for i in res.items if not i.ok]
-    per_layer = {i.name for i in res.items if i.what.startswith("RectSample+Conv vs")}
-    assert per_layer == {c[0] for c in CONVS}
+    per_layer = {i.name for i in res.items if i.what.startswith(f"{form} vs")}
+    assert per_layer == (set(DEPTHWISE) if form == "RectConv" else {
+        c[0] for c in CONVS if c[6] == 1} if form == "mix+RectSum" else {c[0] for c in CONVS})
+
+
+def test_check_refuses_a_channels_last_kernel_without_its_transposes(ort_kernels, woodscape,
+                                                                    tmp_path, monkeypatch):
+    src = tmp_path / "net.onnx"
+    onnx.save(network(), src)
+    cam = woodscape.resized(W, H)
+    name = forced(monkeypatch, "RectConv", "openvino")
+    model = rectonnx.rewrite(str(src), cam, kernels=True, target="openvino", cost_model=name)
+    g = model.graph
+    t = next(n for n in g.node if n.name == f"{DEPTHWISE[0]}/channels_last")
+    k = next(n for n in g.node if n.name == DEPTHWISE[0])
+    k.input[0] = t.input[0]  # the Transpose to NHWC skipped
+    out = tmp_path / "k.onnx"
+    onnx.save(model, out)
+    with pytest.raises(rectonnx.RectonnxError, match="not between the Transposes"):
+        rectonnx.check(src, cam, out, use_torch=False)
 
 
 def test_bench_times_a_kernels_model_and_its_memory(ort_kernels, tmp_path, capsys):

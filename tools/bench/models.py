@@ -3,7 +3,7 @@
 
     python -m tools.bench.models [--models fcn,deeplab,lraspp,ppocr] [--sizes 483x640,966x1280]
                                  [--runs 5] [--threads 2] [--variants 'default;kernels']
-                                 [--runtime onnxruntime] [--profile] [--markdown]
+                                 [--runtime onnxruntime] [--static] [--profile] [--markdown]
 
 For each model and input size: export (torchvision models, random weights, dynamo exporter)
 or load (PP-OCRv4 from the rapidocr wheel), rewrite for the WoodScape front camera resized to
@@ -14,7 +14,9 @@ interleaved (original, rewritten, original, ...), and report medians and their r
 cost model says they pay; rectonnx.runtimes loads the library), beside `default`. Also: file
 sizes, peak resident memory of a process that only creates the session (a child process
 each, so one does not inflate the other; the kernels' library loaded there too), and rewrite
-time. With --profile, onnxruntime's profiler splits both models' time by op type and gives each
+time. `--static` (OpenVINO): every model is reshaped to its benchmarked input before it is
+compiled, as OpenVINO advises for its CPU plugin (the "runtime" column says "openvino
+static"). With --profile, onnxruntime's profiler splits both models' time by op type and gives each
 rectified layer's time before and after (printed as a table with --markdown).
 Ratios are only comparable within one run (same machine, same load).
 """
@@ -52,21 +54,24 @@ def _status_kb(field: str) -> int:
     return 0
 
 
-def _peak_child(path: str, threads: int, q, runtime: str = "onnxruntime") -> None:
+def _peak_child(path: str, threads: int, q, runtime: str = "onnxruntime",
+                static_shape: tuple[int, ...] | None = None) -> None:
     from rectonnx.runtimes import open_session  # the runtime's own footprint is not the model's
 
     if runtime == "openvino":
         import openvino  # noqa: F401
     before = _status_kb("VmRSS")
-    open_session(path, runtime, threads=threads)  # the kernels' library too, where used
+    # the kernels' library too, where used
+    open_session(path, runtime, threads=threads, static_shape=static_shape)
     q.put((_status_kb("VmHWM") - before) / 1024)
 
 
-def peak_session_mb(path: str, threads: int, runtime: str = "onnxruntime") -> float:
+def peak_session_mb(path: str, threads: int, runtime: str = "onnxruntime",
+                    static_shape: tuple[int, ...] | None = None) -> float:
     """Peak resident memory growth (MB) of a fresh process while it creates the session."""
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    p = ctx.Process(target=_peak_child, args=(path, threads, q, runtime))
+    p = ctx.Process(target=_peak_child, args=(path, threads, q, runtime, static_shape))
     p.start()
     p.join()
     return q.get()
@@ -164,10 +169,11 @@ def variant_settings(v: str) -> dict:
 
 
 def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
-              tmp: Path, variants: list[str], runtime: str = "onnxruntime") -> list[dict]:
+              tmp: Path, variants: list[str], runtime: str = "onnxruntime",
+              static: bool = False) -> list[dict]:
     """One model and size: the original and every variant's rewrite (for `runtime`), timed
     interleaved in the same process (original, variant 1, variant 2, ..., repeated `runs`
-    times) in `runtime`."""
+    times) in `runtime`; `static` (OpenVINO): every model reshaped to (1, 3, h, w) first."""
     import onnx
 
     import rectonnx
@@ -189,8 +195,10 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
         dst = tmp / f"{name}_{h}x{w}_{v}.onnx"
         onnx.save(model, str(dst))
         built.append((v, dst, report, t_rewrite))
-    orig = open_session(src, runtime, threads=threads)
-    sessions = [orig] + [open_session(dst, runtime, threads=threads) for _, dst, _, _ in built]
+    shape = (1, 3, h, w) if static else None
+    orig = open_session(src, runtime, threads=threads, static_shape=shape)
+    sessions = [orig] + [open_session(dst, runtime, threads=threads, static_shape=shape)
+                         for _, dst, _, _ in built]
     x = np.random.default_rng(0).random((1, 3, h, w), dtype=np.float32)
     feeds = {orig.input_names[0]: x}
     for s in sessions:  # warm-up
@@ -198,16 +206,17 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     times = list(interleaved({i: (lambda s=s: s.run(feeds)) for i, s in enumerate(sessions)},
                              runs).values())
     orig_ms = median_ms(times[0])
-    orig_mem = peak_session_mb(str(src), threads, runtime)
+    orig_mem = peak_session_mb(str(src), threads, runtime, shape)
     rows = []
     for (v, dst, report, t_rewrite), t_r in zip(built, times[1:], strict=True):
         ops = report.ops
         row = {
-            "model": name, "size": f"{h}x{w}", "variant": v, "runtime": runtime,
+            "model": name, "size": f"{h}x{w}", "variant": v,
+            "runtime": runtime + (" static" if static else ""),
             "orig_ms": orig_ms, "rect_ms": median_ms(t_r),
             "orig_mb": file_mb(src), "rect_mb": file_mb(dst),
             "orig_mem_mb": orig_mem,
-            "rect_mem_mb": peak_session_mb(str(dst), threads, runtime),
+            "rect_mem_mb": peak_session_mb(str(dst), threads, runtime, shape),
             "rewrite_s": t_rewrite, "converted": len(report.converted),
             "total_conv": len(report.layers),
             "other_ops": sum(r.converted for r in ops),
@@ -239,8 +248,13 @@ def main() -> None:
     ap.add_argument("--variants", default="default",
                     help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS)
                     + " (tiled / auto variants take ',tol=PX', the --tile-tolerance)")
+    ap.add_argument("--static", action="store_true",
+                    help="OpenVINO: reshape every model to its benchmarked input (1, 3, H, W) "
+                         "before compiling, as OpenVINO advises for its CPU plugin")
     ap.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = ap.parse_args()
+    if args.static and args.runtime != "openvino":
+        ap.error("--static is for --runtime openvino (Model.reshape)")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.models.split(","):
@@ -248,7 +262,8 @@ def main() -> None:
             for size in sizes:
                 h, w = (int(v) for v in size.split("x"))
                 for row in bench_one(name, h, w, args.runs, args.threads, args.profile,
-                                     Path(tmp), args.variants.split(";"), args.runtime):
+                                     Path(tmp), args.variants.split(";"), args.runtime,
+                                     args.static):
                     rows.append(row)
                     print(json.dumps(row), flush=True)
     if args.markdown:

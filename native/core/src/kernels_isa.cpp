@@ -2,6 +2,7 @@
 // the namespace (generic: baseline SSE2, 4-float vectors; avx2: -mavx2 -mfma, 8-float
 // vectors). GCC / Clang vector extensions keep one source for both.
 #include <algorithm>
+#include <cstring>
 #include <memory>
 #include <vector>
 
@@ -83,6 +84,31 @@ void to_nhwc_row(const float* x, int64_t C, int64_t H, int64_t W, int64_t y, flo
   transpose(x + y * W, H * W, dst + y * W * C, C, C, W);
 }
 
+// The loops' channels-last input: x itself where it is channels-last already, else a copy
+// in `scratch` (the process-wide pool)
+const float* channels_last_input(const float* x, int64_t batch, int64_t C, int64_t H,
+                                 int64_t W, bool channels_last, const Parallel& par,
+                                 std::unique_ptr<Scratch>* scratch) {
+  if (channels_last) return x;
+  scratch->reset(new Scratch(size_t(batch * H * W * C)));
+  float* dst = (*scratch)->get();
+  parallel_for(par, size_t(batch * H), [&](size_t i) {
+    const int64_t b = int64_t(i) / H, y = int64_t(i) % H;
+    to_nhwc_row(x + b * C * H * W, C, H, W, y, dst + b * H * W * C);
+  });
+  return dst;
+}
+
+// A block of pn output pixels' O channels ([p][o]) into y: rows as they are where y is
+// channels-last (B, P, O), else transposed into its planes (B, O, P)
+void write_tile(const float* tile, float* y, int64_t b, int64_t p0, int64_t pn, int64_t O,
+                int64_t P, bool channels_last) {
+  if (channels_last)
+    std::memcpy(y + (b * P + p0) * O, tile, size_t(pn * O) * sizeof(float));
+  else
+    transpose(tile, O, y + b * O * P + p0, P, pn, O);
+}
+
 // ---------------------------------------------------------------------------------------
 // Fused depthwise conv of one output pixel: out[c] for channels [c0, c1) of offset group g
 
@@ -155,11 +181,9 @@ void rect_conv(const ConvArgs& a) {
   const bool depthwise = cg == 1 && og == 1;
   const int64_t sx = plan.ox * C, sy = plan.oy * C;
 
-  Scratch nhwc(size_t(a.batch * H * W * C));
-  parallel_for(*a.par, size_t(a.batch * H), [&](size_t i) {
-    const int64_t b = int64_t(i) / H, y = int64_t(i) % H;
-    to_nhwc_row(a.x + b * C * H * W, C, H, W, y, nhwc.get() + b * H * W * C);
-  });
+  std::unique_ptr<Scratch> scratch;
+  const float* xs = channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
+                                        &scratch);
 
   // pixel blocks: a task's output tile (block x O floats) stays within ~64 KiB
   const int64_t block = std::max<int64_t>(8, std::min<int64_t>(256, 16384 / std::max<int64_t>(O, 1)));
@@ -168,7 +192,7 @@ void rect_conv(const ConvArgs& a) {
     const int64_t b = int64_t(task) / blocks, p0 = (int64_t(task) % blocks) * block;
     const int64_t pn = std::min(block, P - p0);
     const int64_t cam = b % plan.cameras;
-    const float* xn = nhwc.get() + b * H * W * C;
+    const float* xn = xs + b * H * W * C;
     std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
     std::vector<float> s(depthwise ? 0 : size_t(K * C));
     if (depthwise) {
@@ -218,7 +242,7 @@ void rect_conv(const ConvArgs& a) {
         }
       }
     }
-    transpose(tile.get(), O, a.y + b * O * P + p0, P, pn, O);
+    write_tile(tile.get(), a.y, b, p0, pn, O, P, g.win.channels_last);
   });
 }
 
@@ -378,18 +402,16 @@ void rect_sum(const SumArgs& a) {
   const int64_t K = g.win.taps(), P = g.pixels();
   const int64_t sx = plan.ox * C, sy = plan.oy * C;
 
-  Scratch nhwc(size_t(a.batch * H * W * C));
-  parallel_for(*a.par, size_t(a.batch * H), [&](size_t i) {
-    const int64_t b = int64_t(i) / H, y = int64_t(i) % H;
-    to_nhwc_row(a.x + b * C * H * W, C, H, W, y, nhwc.get() + b * H * W * C);
-  });
+  std::unique_ptr<Scratch> scratch;
+  const float* xs = channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
+                                        &scratch);
   const int64_t block = std::max<int64_t>(8, std::min<int64_t>(256, 16384 / std::max<int64_t>(O, 1)));
   const int64_t blocks = (P + block - 1) / block;
   parallel_for(*a.par, size_t(a.batch * blocks), [&](size_t task) {
     const int64_t b = int64_t(task) / blocks, p0 = (int64_t(task) % blocks) * block;
     const int64_t pn = std::min(block, P - p0);
     const int64_t cam = b % plan.cameras;
-    const float* xn = nhwc.get() + b * H * W * C;
+    const float* xn = xs + b * H * W * C;
     std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
     const size_t e0 = plan.entry(cam, 0) + size_t(p0 * K);
     for (int64_t c = 0; c < O;) {
@@ -428,7 +450,7 @@ void rect_sum(const SumArgs& a) {
       }
       c = r ? c + r * VL : O;
     }
-    transpose(tile.get(), O, a.y + b * O * P + p0, P, pn, O);
+    write_tile(tile.get(), a.y, b, p0, pn, O, P, g.win.channels_last);
   });
 }
 

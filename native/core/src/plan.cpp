@@ -47,7 +47,8 @@ int64_t TensorView::size() const {
 Window Window::from_lists(const std::vector<int64_t>& kernel_shape,
                           const std::vector<int64_t>& strides, const std::vector<int64_t>& pads,
                           const std::vector<int64_t>& dilations, int64_t group,
-                          int64_t offset_group, int64_t upsample_offsets) {
+                          int64_t offset_group, int64_t upsample_offsets,
+                          int64_t channels_last) {
   Window w;
   if (kernel_shape.size() != 2)
     fail("kernel_shape must have 2 values (a 2D window), got " + list(kernel_shape));
@@ -67,6 +68,9 @@ Window Window::from_lists(const std::vector<int64_t>& kernel_shape,
   if (upsample_offsets != 0 && upsample_offsets != 1)
     fail("upsample_offsets must be 0 or 1, got " + std::to_string(upsample_offsets));
   w.upsample_offsets = upsample_offsets == 1;
+  if (channels_last != 0 && channels_last != 1)
+    fail("channels_last must be 0 or 1, got " + std::to_string(channels_last));
+  w.channels_last = channels_last == 1;
   w.validate();
   return w;
 }
@@ -126,13 +130,25 @@ Geometry::Geometry(const Window& w, int64_t c, int64_t h, int64_t wd)
   win.out_size(h, wd, &out_h, &out_w);
 }
 
-void check_input(const std::vector<int64_t>& x, int64_t channels, const char* what) {
-  if (x.size() != 4) fail(std::string(what) + " must be 4D (N, C, H, W), got " + list(x));
+void check_input(const std::vector<int64_t>& x, int64_t channels, const char* what,
+                 int channel_axis) {
+  const char* layout = channel_axis == 3 ? "(N, H, W, C)" : "(N, C, H, W)";
+  if (x.size() != 4) fail(std::string(what) + " must be 4D " + layout + ", got " + list(x));
   for (int64_t d : x)
     if (d < 0) fail(std::string(what) + " has a negative dimension: " + list(x));
-  if (channels >= 0 && x[1] != channels)
-    fail(std::string(what) + " has " + std::to_string(x[1]) + " channels, the kernel " +
-         std::to_string(channels));
+  if (channels >= 0 && x[size_t(channel_axis)] != channels)
+    fail(std::string(what) + " has " + std::to_string(x[size_t(channel_axis)]) +
+         " channels, the kernel " + std::to_string(channels));
+}
+
+void Window::input_dims(const std::vector<int64_t>& x, int64_t* c, int64_t* h,
+                        int64_t* w) const {
+  if (x.size() != 4)
+    fail(std::string("X must be 4D ") + (channels_last ? "(N, H, W, C)" : "(N, C, H, W)") +
+         ", got " + list(x));
+  *c = x[size_t(channel_axis())];
+  *h = x[size_t(row_axis())];
+  *w = x[size_t(row_axis() + 1)];
 }
 
 int64_t checked_batch(int64_t batch, int64_t cameras) {
@@ -337,9 +353,16 @@ RectConv::RectConv(const Window& win, int64_t in_c, int64_t in_h, int64_t in_w,
     for (int64_t o = 0; o < O; ++o) bias_[size_t(o)] = bias[o];
 }
 
+namespace {
+std::vector<int64_t> layout_shape(const Geometry& g, int64_t batch, int64_t channels) {
+  if (g.win.channels_last) return {batch, g.out_h, g.out_w, channels};
+  return {batch, channels, g.out_h, g.out_w};
+}
+}  // namespace
+
 std::vector<int64_t> RectConv::output_shape(int64_t batch) const {
   checked_batch(batch, plan_.cameras);
-  return {batch, out_c_, geo_.out_h, geo_.out_w};
+  return layout_shape(geo_, batch, out_c_);
 }
 
 namespace {
@@ -364,6 +387,8 @@ RectSample::RectSample(const Window& win, int64_t in_c, int64_t in_h, int64_t in
                        const TensorView& offsets)
     : geo_(win, in_c, in_h, in_w) {
   if (geo_.win.group != 1) fail("RectSample has no group attribute (it samples every channel)");
+  if (geo_.win.channels_last)
+    fail("RectSample takes NCHW input only (channels_last is RectConv's and RectSum's)");
   plan_ = Plan::build(geo_, offsets, Plan::kTapMajor);
 }
 
@@ -402,7 +427,7 @@ RectSum::RectSum(const Window& win, int64_t in_c, int64_t in_h, int64_t in_w, co
 
 std::vector<int64_t> RectSum::output_shape(int64_t batch) const {
   checked_batch(batch, plan_.cameras);
-  return {batch, out_c_, geo_.out_h, geo_.out_w};
+  return layout_shape(geo_, batch, out_c_);
 }
 
 void RectSum::run(const float* x, int64_t batch, float* y, const Parallel& par, Isa isa) const {

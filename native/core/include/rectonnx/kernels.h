@@ -49,17 +49,27 @@ struct Window {
   int64_t group = 1;
   int64_t offset_group = 1;
   bool upsample_offsets = false;  // offsets are a coarse field (see above)
+  // x and y channels-last, (B, H, W, C) and (B, Ho, Wo, O), for RectConv and RectSum: the
+  // loops' own layout, so that a runtime whose tensors are channels-last (OpenVINO's CPU
+  // plugin) hands them over through a Transpose it folds, and no copy is made either side
+  bool channels_last = false;
 
   // From ONNX-style lists (the faces' attribute reading): sizes are checked here.
   static Window from_lists(const std::vector<int64_t>& kernel_shape,
                            const std::vector<int64_t>& strides,
                            const std::vector<int64_t>& pads,
                            const std::vector<int64_t>& dilations, int64_t group,
-                           int64_t offset_group, int64_t upsample_offsets);
+                           int64_t offset_group, int64_t upsample_offsets,
+                           int64_t channels_last = 0);
   void validate() const;  // throws KernelError
   int64_t taps() const { return kernel[0] * kernel[1]; }
   // Output size for an input of in_h x in_w (throws when empty).
   void out_size(int64_t in_h, int64_t in_w, int64_t* out_h, int64_t* out_w) const;
+  // The (C, H, W) of a 4D input shape in this window's layout (NCHW, or NHWC where
+  // channels_last; the batch may be unknown, -1), and the axes of its channels and rows.
+  void input_dims(const std::vector<int64_t>& x, int64_t* c, int64_t* h, int64_t* w) const;
+  int channel_axis() const { return channels_last ? 3 : 1; }
+  int row_axis() const { return channels_last ? 1 : 2; }
 };
 
 // A tensor as the faces see it: contiguous float32, row-major.
@@ -204,8 +214,9 @@ class RectGather {
   std::vector<float> weight_;   // [m][f]
 };
 
-// Input checks the faces share.
-void check_input(const std::vector<int64_t>& x_shape, int64_t channels, const char* what);
+// Input checks the faces share (`channels` at `channel_axis`; -1: any).
+void check_input(const std::vector<int64_t>& x_shape, int64_t channels, const char* what,
+                 int channel_axis = 1);
 int64_t checked_batch(int64_t batch, int64_t cameras);
 
 // How many sampling plans this library has built (a test's proof that a plan is built when
