@@ -27,7 +27,7 @@ _API = {
     "kernel_figure": "rectonnx.cli.figures",
     "save_model": "rectonnx.files",
     "camera_coverage": "rectonnx.cameras.coverage",
-    "inspect_model": "rectonnx.inspection",
+    "inspect_model": "rectonnx.info",
     "Report": "rectonnx.rewriter",
     "rewrite": "rectonnx.rewriter",
     "rewrite_model": "rectonnx.rewriter",

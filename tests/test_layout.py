@@ -1,5 +1,5 @@
 """The package's import structure: layers import one way (cameras -> geometry -> settings ->
-graph -> rewriter -> runtimes / verify / inspection -> cli), the geometry never loads onnx,
+graph -> rewriter -> runtimes / verify / info -> cli), the geometry never loads onnx,
 onnx-ir or torch, the pass never loads torch, the torch reference reaches the geometry without the
 ONNX pass, and no module imports the package root (which would load the whole API).
 
@@ -29,7 +29,7 @@ PKG = ROOT / "rectonnx"
 # rank of each top-level part of the package: a module may import ranks <= its own
 RANK = {"errors": 0, "version": 0, "paths": 0, "cameras": 1, "geometry": 2, "offsets": 2,
         "boxes": 2, "settings": 3, "graph": 4, "files": 4, "native": 4, "rewriter": 5,
-        "runtimes": 6, "verify": 6, "inspection": 6, "cli": 7, "__main__": 8}
+        "runtimes": 6, "verify": 6, "info": 6, "cli": 7, "__main__": 8}
 REFERENCE_MAY_IMPORT = {"errors", "version", "paths", "cameras", "geometry", "settings",
                         "reference"}
 PASS = ("cameras", "geometry", "settings", "graph", "rewriter")
@@ -123,7 +123,7 @@ def test_geometry_loads_without_onnx_or_torch():
 
 
 def test_the_pass_loads_without_torch():
-    loaded = _loaded("import rectonnx.rewriter, rectonnx.inspection, rectonnx.cli.commands")
+    loaded = _loaded("import rectonnx.rewriter, rectonnx.info, rectonnx.cli.commands")
     assert "onnx_ir" in loaded  # the pass itself did load
     assert not loaded & {"torch", "torchvision"}
 
@@ -229,7 +229,7 @@ def test_the_private_name_check_sees_each_form(tmp_path):
     src = tmp_path / "uses.py"
     src.write_text("import rectonnx.geometry.kernels as K\n"
                    "from rectonnx.geometry import sampling\n"
-                   "from rectonnx.inspection import _probe_camera\n"
+                   "from rectonnx.info import _probe_camera\n"
                    "K._basis = None\n"
                    "sampling._read_taps()\n"
                    "def f(monkeypatch):\n"

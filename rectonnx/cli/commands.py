@@ -318,7 +318,7 @@ def cmd_offsets(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from ..inspection import inspect_model
+    from ..info import inspect_model
 
     cam = _one_camera(args) if args.calib else None
     with Progress(args, "tracing"):
