@@ -2,7 +2,8 @@
 DeformConv or mix+sample; pooling, ConvTranspose and nearest Resize in each of
 settings.OPS_FORMULATIONS and each ConvTranspose form), at batch 1 and with a dynamic batch
 (run at 2), gives outputs within the suite's tolerance (1e-4 of the output's scale) of
-onnxruntime's; `check --runtime openvino` passes on the bundled fixture. `-m slow`: every
+onnxruntime's; a session reshaped to a static input shape gives the same numbers; `check
+--runtime openvino` passes on the bundled fixture. `-m slow`: every
 zoo model's rewrite (tools/support/zoo.py, the exports the zoo tests make, shared through
 the session's zoo folder).
 
@@ -211,3 +212,19 @@ def test_zoo_rewrites_run_in_openvino_as_in_onnxruntime(name, batch, woodscape, 
     n = 2 if dynamic else 1
     x = np.random.default_rng(3).random((n, 3, *size), dtype=np.float32)
     assert compare_runtimes(model, x) <= TOL
+
+
+def test_a_static_shape_session_gives_the_dynamic_sessions_numbers(exported, woodscape):
+    """open_session(..., static_shape=): the model reshaped before OpenVINO compiles it (the
+    batch fixed), the same outputs; onnxruntime refuses the option (it runs the model's own
+    shapes), and a shape the model cannot take is refused in one line."""
+    model = rewrite(exported["dynamic batch"], woodscape.resized(W, H))
+    x = np.random.default_rng(3).random((2, 3, H, W), dtype=np.float32)
+    fixed = open_session(model, "openvino", static_shape=(2, 3, H, W))
+    got = list(fixed.run({fixed.input_names[0]: x}).values())
+    ref = _outputs(model, "openvino", x)
+    assert max(relative_error(a, b) for a, b in zip(got, ref, strict=True)) <= 1e-5
+    with pytest.raises(RectonnxError, match="a static input shape is OpenVINO's"):
+        open_session(model, "onnxruntime", static_shape=(2, 3, H, W))
+    with pytest.raises(RectonnxError, match=r"cannot reshape the model to \[2, 3\]"):
+        open_session(model, "openvino", static_shape=(2, 3))
