@@ -11,7 +11,7 @@
 #ifndef RECTONNX_ISA_NS
 #error "RECTONNX_ISA_NS must name the instruction set's namespace"
 #endif
-#if defined(__AVX2__)
+#if defined(__AVX__)
 #include <immintrin.h>
 #endif
 
@@ -32,9 +32,13 @@ typedef float vfu __attribute__((vector_size(kVecBytes), aligned(4), __may_alias
 inline vf load(const float* p) { return *reinterpret_cast<const vfu*>(p); }
 inline void store(float* p, vf v) { *reinterpret_cast<vfu*>(p) = v; }
 inline vf bcast(float s) {  // (vf{} + s would add a real 0.0 first)
+#if defined(__AVX__)
+  return vf(_mm256_set1_ps(s));  // one vbroadcastss (a lane loop compiles to two)
+#else
   vf r;
   for (int i = 0; i < VL; ++i) r[i] = s;
   return r;
+#endif
 }
 
 // ---------------------------------------------------------------------------------------
@@ -168,6 +172,43 @@ inline void sample_pixel(const float* xn, int64_t C, const int32_t* base, const 
                         vd * load(r3 + k));
     for (; k < c1; ++k) st[k] = a * r0[k] + b * r1[k] + c * r2[k] + d * r3[k];
   }
+}
+
+// One output pixel of RectSum, channels [c0, c0 + R * VL): out[o] = bias[o] + sum_t the
+// bilinear sample of tap t's block (channels t * O + o of the channels-last rows)
+template <int R>
+inline void sum_vectors(const float* xn, int64_t C, const int32_t* base, const float* w4,
+                        int64_t K, int64_t sx, int64_t sy, int64_t O, const float* bias,
+                        int64_t c0, float* out) {
+  vf acc[R];
+  for (int q = 0; q < R; ++q) acc[q] = load(bias + c0 + q * VL);
+  for (int64_t t = 0; t < K; ++t) {
+    const float* r0 = xn + int64_t(base[t]) * C + t * O + c0;
+    const float* r1 = r0 + sx;
+    const float* r2 = r0 + sy;
+    const float* r3 = r2 + sx;
+    const vf va = bcast(w4[4 * t]), vb = bcast(w4[4 * t + 1]), vc = bcast(w4[4 * t + 2]),
+             vd = bcast(w4[4 * t + 3]);
+    for (int q = 0; q < R; ++q)
+      acc[q] += va * load(r0 + q * VL) + vb * load(r1 + q * VL) + vc * load(r2 + q * VL) +
+                vd * load(r3 + q * VL);
+  }
+  for (int q = 0; q < R; ++q) store(out + c0 + q * VL, acc[q]);
+}
+
+// One output location of a gather, channels [c0, c0 + R * VL): out[c] = sum_f wt[f] *
+// xn[ix[f] * C + c] (channels-last rows)
+template <int R>
+inline void gather_vectors(const float* xn, int64_t C, const int32_t* ix, const float* wt,
+                           int64_t F, int64_t c0, float* out) {
+  vf acc[R];
+  for (int q = 0; q < R; ++q) acc[q] = bcast(0.0f);
+  for (int64_t f = 0; f < F; ++f) {
+    const float* row = xn + int64_t(ix[f]) * C + c0;
+    const vf w = bcast(wt[f]);
+    for (int q = 0; q < R; ++q) acc[q] += w * load(row + q * VL);
+  }
+  for (int q = 0; q < R; ++q) store(out + c0 + q * VL, acc[q]);
 }
 
 }  // namespace
@@ -433,20 +474,12 @@ void rect_sum(const SumArgs& a) {
           }
           continue;
         }
-        vf acc[4];
-        for (int64_t q = 0; q < r; ++q) acc[q] = load(a.bias + c + q * VL);
-        for (int64_t t = 0; t < K; ++t) {
-          const float* r0 = xn + int64_t(base[t]) * C + t * O + c;
-          const float* r1 = r0 + sx;
-          const float* r2 = r0 + sy;
-          const float* r3 = r2 + sx;
-          const vf va = bcast(w4[4 * t]), vb = bcast(w4[4 * t + 1]), vc = bcast(w4[4 * t + 2]),
-                   vd = bcast(w4[4 * t + 3]);
-          for (int64_t q = 0; q < r; ++q)
-            acc[q] += va * load(r0 + q * VL) + vb * load(r1 + q * VL) + vc * load(r2 + q * VL) +
-                      vd * load(r3 + q * VL);
+        switch (r) {  // a constant vector count: the accumulators stay in registers
+          case 4: sum_vectors<4>(xn, C, base, w4, K, sx, sy, O, a.bias, c, out); break;
+          case 3: sum_vectors<3>(xn, C, base, w4, K, sx, sy, O, a.bias, c, out); break;
+          case 2: sum_vectors<2>(xn, C, base, w4, K, sx, sy, O, a.bias, c, out); break;
+          default: sum_vectors<1>(xn, C, base, w4, K, sx, sy, O, a.bias, c, out); break;
         }
-        for (int64_t q = 0; q < r; ++q) store(out + c + q * VL, acc[q]);
       }
       c = r ? c + r * VL : O;
     }
@@ -487,14 +520,12 @@ void rect_gather(const GatherArgs& a) {
             }
             continue;
           }
-          vf acc[4];
-          for (int64_t q = 0; q < r; ++q) acc[q] = bcast(0.0f);
-          for (int64_t f = 0; f < F; ++f) {
-            const float* row = xn + int64_t(ix[f]) * C + c;
-            const vf w = bcast(wt[f]);
-            for (int64_t q = 0; q < r; ++q) acc[q] += w * load(row + q * VL);
+          switch (r) {  // a constant vector count: the accumulators stay in registers
+            case 4: gather_vectors<4>(xn, C, ix, wt, F, c, out); break;
+            case 3: gather_vectors<3>(xn, C, ix, wt, F, c, out); break;
+            case 2: gather_vectors<2>(xn, C, ix, wt, F, c, out); break;
+            default: gather_vectors<1>(xn, C, ix, wt, F, c, out); break;
           }
-          for (int64_t q = 0; q < r; ++q) store(out + c + q * VL, acc[q]);
         }
         c = r ? c + r * VL : C;
       }
