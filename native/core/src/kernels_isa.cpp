@@ -174,6 +174,45 @@ inline void sample_pixel(const float* xn, int64_t C, const int32_t* base, const 
   }
 }
 
+// A group's product for NP pixels (their samples s + n * ps, [t][c]) and output
+// channels [o0, o0 + R * VL): out[n * O + o] = bias[o] + sum_{t, ci} s[t][ci] w[t][ci][o]
+// (w: the group's weights, [t][ci][og])
+template <int R, int NP>
+inline void mac_vectors(const float* s, int64_t K, int64_t C, int64_t ps, int64_t cg,
+                        const float* w, int64_t og, const float* bias, int64_t o0, float* out,
+                        int64_t O) {
+  vf acc[NP][R];
+  for (int n = 0; n < NP; ++n)
+    for (int q = 0; q < R; ++q) acc[n][q] = load(bias + o0 + q * VL);
+  for (int64_t t = 0; t < K; ++t) {
+    const float* st = s + t * C;
+    const float* wt = w + t * cg * og + o0;
+    for (int64_t ci = 0; ci < cg; ++ci) {
+      vf wv[R];
+      for (int q = 0; q < R; ++q) wv[q] = load(wt + ci * og + q * VL);
+      for (int n = 0; n < NP; ++n) {
+        const vf v = bcast(st[n * ps + ci]);
+        for (int q = 0; q < R; ++q) acc[n][q] += v * wv[q];
+      }
+    }
+  }
+  for (int n = 0; n < NP; ++n)
+    for (int q = 0; q < R; ++q) store(out + n * O + o0 + q * VL, acc[n][q]);
+}
+
+inline void mac_scalar(const float* s, int64_t K, int64_t C, int64_t ps, int64_t cg,
+                       const float* w, int64_t og, const float* bias, int64_t o0, float* out,
+                       int64_t O, int np) {
+  for (int n = 0; n < np; ++n)
+    for (int64_t o = o0; o < og; ++o) {
+      float acc = bias[o];
+      for (int64_t t = 0; t < K; ++t)
+        for (int64_t ci = 0; ci < cg; ++ci)
+          acc += w[(t * cg + ci) * og + o] * s[n * ps + t * C + ci];
+      out[n * O + o] = acc;
+    }
+}
+
 // One output pixel of RectSum, channels [c0, c0 + R * VL): out[o] = bias[o] + sum_t the
 // bilinear sample of tap t's block (channels t * O + o of the channels-last rows)
 template <int R>
@@ -221,6 +260,7 @@ void rect_conv(const ConvArgs& a) {
   const int64_t cg = C / g.win.group, og = O / g.win.group;
   const bool depthwise = cg == 1 && og == 1;
   const int64_t sx = plan.ox * C, sy = plan.oy * C;
+  const int64_t ps = K * C;  // a pixel's samples' stride in s
 
   std::unique_ptr<Scratch> scratch;
   const float* xs = channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
@@ -235,7 +275,7 @@ void rect_conv(const ConvArgs& a) {
     const int64_t cam = b % plan.cameras;
     const float* xn = xs + b * H * W * C;
     std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
-    std::vector<float> s(depthwise ? 0 : size_t(K * C));
+    std::vector<float> s(depthwise ? 0 : size_t(2 * ps));  // two pixels' samples
     if (depthwise) {
       // channel chunks outside, pixels inside: a chunk's input rows stay in cache while the
       // block's pixels walk over them
@@ -261,24 +301,45 @@ void rect_conv(const ConvArgs& a) {
         }
       }
     } else {
-      for (int64_t p = 0; p < pn; ++p) {
+      // the general layer, two pixels at a time: every tap's samples (s), then per group
+      // and block of output channels a register-held product with the weights
+      // ([group][t][ci][o]), each weight vector loaded once for both pixels
+      for (int64_t p = 0; p < pn; p += 2) {
+        const int np = pn - p >= 2 ? 2 : 1;
+        for (int q = 0; q < np; ++q)
+          for (int64_t gi = 0; gi < G; ++gi) {
+            const size_t e = plan.entry(cam, gi) + size_t((p0 + p + q) * K);
+            sample_pixel(xn, C, plan.base.data() + e, plan.weight.data() + 4 * e, K, sx, sy,
+                         gi * cpg, (gi + 1) * cpg, s.data() + q * ps);
+          }
         float* out = tile.get() + p * O;
-        for (int64_t gi = 0; gi < G; ++gi) {
-          const size_t e = plan.entry(cam, gi) + size_t((p0 + p) * K);
-          sample_pixel(xn, C, plan.base.data() + e, plan.weight.data() + 4 * e, K, sx, sy,
-                       gi * cpg, (gi + 1) * cpg, s.data());
-        }
         for (int64_t gr = 0; gr < g.win.group; ++gr) {
-          float* acc = out + gr * og;
-          for (int64_t oi = 0; oi < og; ++oi) acc[oi] = a.bias[gr * og + oi];
-          for (int64_t t = 0; t < K; ++t) {
-            const float* st = s.data() + t * C + gr * cg;
-            const float* wr = a.wt + (gr * K + t) * cg * og;
-            for (int64_t ci = 0; ci < cg; ++ci) {
-              const float v = st[ci];
-              const float* w = wr + ci * og;
-              for (int64_t oi = 0; oi < og; ++oi) acc[oi] += w[oi] * v;
+          const float* wg = a.wt + gr * K * cg * og;
+          const float* sg = s.data() + gr * cg;
+          float* og_out = out + gr * og;
+          const float* bg = a.bias + gr * og;
+          for (int64_t o = 0; o < og;) {
+            const int64_t r = std::min<int64_t>(4, (og - o) / VL);
+            if (r == 0) {  // the output channels left over a whole vector
+              mac_scalar(sg, K, C, ps, cg, wg, og, bg, o, og_out, O, np);
+              break;
             }
+            if (np == 2) {
+              switch (r) {
+                case 4: mac_vectors<4, 2>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+                case 3: mac_vectors<3, 2>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+                case 2: mac_vectors<2, 2>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+                default: mac_vectors<1, 2>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+              }
+            } else {
+              switch (r) {
+                case 4: mac_vectors<4, 1>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+                case 3: mac_vectors<3, 1>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+                case 2: mac_vectors<2, 1>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+                default: mac_vectors<1, 1>(sg, K, C, ps, cg, wg, og, bg, o, og_out, O); break;
+              }
+            }
+            o += r * VL;
           }
         }
       }
