@@ -311,10 +311,12 @@ def choose_form(rule: FormRule, shape: LayerShape, dense_offsets, cache: dict | 
 def kernel_candidates(shape: LayerShape, max_mixed_bytes: int | None = None
                       ) -> tuple[str, ...]:
     """The kernels' forms a layer may take: RectSample+Conv always; RectConv for depthwise
-    layers (one input channel per group) only: its loop for the others is scalar-bound
-    (measured, python -m tools.bench.kernels --fit: 3-13x the sampled form on dense 3x3s and
-    3-channel stems, 1.6x on a grouped 3x3 of 4 channels per group); mix+RectSum for group 1
-    with the mixed tensor (T * O * H * W float32) within `max_mixed_bytes` (the
+    layers (one input channel per group) only: for the others its loop (register-blocked)
+    beats the sampled form on narrow dense layers (python -m tools.bench.kernels: a 64 -> 64
+    3x3 20 against 40 ms) but its time is not linear in their work (a scalar loop below 8
+    outputs per group, the weights out of cache on wide layers: 2048 -> 512 3x3 7.7x the
+    sampled form), which the tables' features do not model (docs/kernels.md); mix+RectSum
+    for group 1 with the mixed tensor (T * O * H * W float32) within `max_mixed_bytes` (the
     `mixed_max_bytes` setting; None: no bound)."""
     out = ["RectSample+Conv"]
     if shape.channels == shape.groups:

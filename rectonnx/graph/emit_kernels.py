@@ -248,7 +248,7 @@ def default_form(wshape, group: int) -> str:
     """The form a layer takes where nothing else decides: fused for depthwise layers (one
     input and one output channel per group), sampled (the runtime's GEMM) for every other
     (measured, python -m tools.bench.kernels: a 128-channel 3x3 with 32 groups ran at 1.2x its Conv
-    sampled and 3.3x fused; a 64-channel dense 3x3 at 2.5x and 2.9x)."""
+    sampled and 3.3x fused; the cost model, geometry/forms.py, chooses where --kernels is given)."""
     o, cg = int(wshape[0]), int(wshape[1])
     return "fused" if cg == 1 and o == group else "sampled"
 
