@@ -416,6 +416,13 @@ int main() {
       {9, 9, 12, 12, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 9, 1, 1, 1, false, 40.0},
       {33, 33, 6, 7, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 33, 1, 2, 2, true, 1.0},
       {16, 32, 8, 9, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, false, 1.0},
+      // one group: few-channel stems (1 and 4 channels, from 4-float pixels), offset groups,
+      // 6-pixel blocks with output channels left over a vector, wide samples (2 pixels)
+      {1, 12, 9, 11, 5, 5, 2, 1, 1, 1, 2, 2, 2, 1, 1, 1, 1, 2, false, 2.0},
+      {4, 19, 8, 7, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, true, 1.5},
+      {8, 20, 7, 8, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, 1, 1, false, 1.5},
+      {64, 70, 6, 7, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, false, 1.0},
+      {130, 8, 5, 6, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, false, 1.0},
       // RectSum too (C a multiple of the taps, offset_group 1): 2, 16 and 37 channels a tap
       {18, 4, 7, 9, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, false, 2.0},
       {144, 4, 9, 8, 3, 3, 1, 1, 2, 2, 2, 2, 2, 2, 1, 1, 2, 2, true, 1.5},

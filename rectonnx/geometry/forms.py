@@ -38,7 +38,10 @@ the coefficients and the fit's error per layer):
   output pixel and tap one plan entry and four channel vectors): C * T * P samples, O * T *
   P multiply-adds (a channel multiplier's), T * P plan entries read per block of 32
   channels, and C * H * W + O * P values copied (the input to channels-last, the output
-  back);
+  back); for one-group layers within the fused bounds (stems, narrow dense layers: each
+  pixel's C * T samples, then their product with the weights held in registers, 6 pixels
+  at a time) the same work under other names (dense_samples, dense_macs = O * C * T * P,
+  dense_plan), as its cost per unit differs;
 - RectSample+Conv: C * T * P samples written as columns, T * P plan entries, C * H * W
   values copied (channels-last where a group has 8 channels or more), then the runtime's
   1x1 Conv: O * C/g * T * P multiply-adds and groups * P (its per-group GEMMs);
@@ -134,21 +137,47 @@ COST_MODELS["openvino-epyc-avx2-2026-12-22-quiet"] = {
                         "macs": 1.214e-08, "groups": 1.806e-05},
     "mix+RectSum": {"macs": 1.164e-08, "samples": 7.289e-07, "plan": 6.861e-06,
                     "copied": 1.161e-06}}
+# onnxruntime again after RectConv took one-group layers within its fused bounds (its
+# dense_* features; python -m tools.bench.kernels --fit --runs 7, 24 layers, 2026-12-22
+# 07:55, another VM of the kind: lscpu AMD EPYC family 25, avx2, no avx512, nothing else
+# running). The fit's residuals 0.6-2.9x on RectConv's small depthwise layers (a per-call
+# cost the features lack), 0.9-1.7x on its one-group layers. OpenVINO keeps its quiet table
+# (no dense_* coefficients, so no one-group RectConv): a refit the same way gave PP-OCRv4's
+# stem and neck RectConv, which made the model 2-4 % slower in OpenVINO with static shapes
+# (python -m tools.bench.models --models ppocr --runtime openvino --static, 4 runs
+# alternated: 1.96-2.03x against 1.89-1.95x), though each layer alone was faster
+COST_MODELS["onnxruntime-epyc-avx2-2026-12-22-fused"] = {
+    "DeformConv": {"samples": 2.592e-06, "macs": 1.49e-08, "groups": 4.288e-06,
+                   "plan": 2.823e-05, "grouped_macs": 1.792e-07},
+    "mix+sample": {"macs": 2.027e-08, "samples": 7.081e-06, "plan": 0.0},
+    "RectConv": {"samples": 1.866e-07, "macs": 0.0, "plan": 0.0, "copied": 1.986e-06,
+                 "dense_samples": 6.508e-07, "dense_macs": 2.287e-08, "dense_plan": 0.0},
+    "RectSample+Conv": {"samples": 1.827e-06, "plan": 6.28e-06, "copied": 8.396e-06,
+                        "macs": 1.788e-08, "groups": 8.153e-07},
+    "mix+RectSum": {"macs": 1.537e-08, "samples": 1.311e-06, "plan": 0.0,
+                    "copied": 2.476e-06}}
 DEFAULT_COST_MODEL = "epyc-avx2-2026-12-21"
 # the runtime each table was measured in (a --kernels rewrite takes its target's)
 COST_MODEL_RUNTIMES = {"epyc-avx2-2026-12-21": "onnxruntime",
                        "onnxruntime-epyc-avx2-2026-12-22": "onnxruntime",
                        "openvino-epyc-avx2-2026-12-22": "openvino",
-                       "openvino-epyc-avx2-2026-12-22-quiet": "openvino"}
+                       "openvino-epyc-avx2-2026-12-22-quiet": "openvino",
+                       "onnxruntime-epyc-avx2-2026-12-22-fused": "onnxruntime"}
 # --kernels: the table of each runtime's exact forms, the kernels' included, where
 # `cost_model` is not given (settings.Settings.build)
-KERNEL_COST_MODELS: dict[str, str] = {"onnxruntime": "onnxruntime-epyc-avx2-2026-12-22",
+KERNEL_COST_MODELS: dict[str, str] = {"onnxruntime": "onnxruntime-epyc-avx2-2026-12-22-fused",
                                       "openvino": "openvino-epyc-avx2-2026-12-22-quiet"}
 # auto takes the tiled form only where it is predicted faster by this factor (the
 # `tiled_margin` setting): the fit underpredicts tiled layers by up to 2.6x, and without the
 # margin auto at 0.5-1 px made LR-ASPP (483x640) 3.65-3.69x its original against 3.27x exact
 # (python -m tools.bench.models, one run)
 DEFAULT_TILED_MARGIN = 2.5
+# RectConv for one-group layers: where the kernel's loop (native/core/src/kernels_isa.cpp,
+# rect_conv's flat path) takes 6 pixels at a time (their C * T samples within this count)
+# and the weights (O * C * T float32) stay in a core's cache; beyond, its time is not
+# linear in the work the tables price (a 2048 -> 512 3x3: 7.7x the sampled form)
+FUSED_MAX_SAMPLES = 1024
+FUSED_MAX_WEIGHT_BYTES = 256 * 2 ** 10
 
 
 @dataclass(frozen=True)
@@ -216,9 +245,13 @@ def features(formulation: str, shape: LayerShape, plan: TilePlan | None = None) 
                 "grouped_macs": macs if g > 1 else 0.0}
     if formulation == "mix+sample":
         return {"macs": c * t * o * p, "samples": t * o * p, "plan": t * p}
-    if formulation == "RectConv":  # depthwise layers only (kernel_candidates)
-        return {"samples": c * t * p, "macs": o * t * p, "plan": -(-c // 32) * t * p,
-                "copied": float(c * shape.in_size[0] * shape.in_size[1]) + o * p}
+    if formulation == "RectConv":  # depthwise and one-group layers (kernel_candidates)
+        copied = float(c * shape.in_size[0] * shape.in_size[1]) + o * p
+        if c == g:
+            return {"samples": c * t * p, "macs": o * t * p, "plan": -(-c // 32) * t * p,
+                    "copied": copied}
+        return {"dense_samples": c * t * p, "dense_macs": o * c * t * p, "dense_plan": t * p,
+                "copied": copied}
     if formulation == "mix+RectSum":
         hw = float(shape.in_size[0] * shape.in_size[1])
         return {"macs": c * t * o * hw, "samples": t * o * p, "plan": t * p,
@@ -235,6 +268,16 @@ def features(formulation: str, shape: LayerShape, plan: TilePlan | None = None) 
     pp = float(nty * th * ntx * tw)
     return {"tiles": float(plan.tiles), "copied": float(plan.tiles * c * lh * lw),
             "macs": o * (c // g) * kh_ * kw_ * pp, "outputs": o * pp}
+
+
+def priced(formulation: str, shape: LayerShape, costs: dict) -> bool:
+    """Whether the table prices a kernel's form on the layer: a table fitted before RectConv
+    took one-group layers has no dense_macs coefficient, and cannot choose that form for
+    them (rather than call their product free)."""
+    k = costs.get(formulation)
+    if k is None:
+        return False
+    return shape.channels == shape.groups or formulation != "RectConv" or "dense_macs" in k
 
 
 def predict(formulation: str, shape: LayerShape, plan: TilePlan | None = None,
@@ -311,17 +354,19 @@ def choose_form(rule: FormRule, shape: LayerShape, dense_offsets, cache: dict | 
 def kernel_candidates(shape: LayerShape, max_mixed_bytes: int | None = None
                       ) -> tuple[str, ...]:
     """The kernels' forms a layer may take: RectSample+Conv always; RectConv for depthwise
-    layers (one input channel per group) only: for the others its loop (register-blocked)
-    beats the sampled form on narrow dense layers (python -m tools.bench.kernels: a 64 -> 64
-    3x3 20 against 40 ms) but its time is not linear in their work (a scalar loop below 8
-    outputs per group, the weights out of cache on wide layers: 2048 -> 512 3x3 7.7x the
-    sampled form), which the tables' features do not model (docs/kernels.md); mix+RectSum
-    for group 1 with the mixed tensor (T * O * H * W float32) within `max_mixed_bytes` (the
-    `mixed_max_bytes` setting; None: no bound)."""
+    layers (one input channel per group) and for one-group layers within the fused bounds
+    (FUSED_MAX_SAMPLES, FUSED_MAX_WEIGHT_BYTES: stems and narrow dense layers), not for
+    grouped layers (a scalar loop below 8 outputs per group) nor wide dense ones (the
+    weights out of cache: a 2048 -> 512 3x3 7.7x the sampled form), whose time the tables'
+    features do not model (docs/kernels.md); mix+RectSum for group 1 with the mixed tensor
+    (T * O * H * W float32) within `max_mixed_bytes` (the `mixed_max_bytes` setting; None:
+    no bound)."""
     out = ["RectSample+Conv"]
-    if shape.channels == shape.groups:
-        out.insert(0, "RectConv")
     t = shape.kernel[0] * shape.kernel[1]
+    if shape.channels == shape.groups or (
+            shape.groups == 1 and shape.channels * t <= FUSED_MAX_SAMPLES
+            and 4 * shape.outputs * shape.channels * t <= FUSED_MAX_WEIGHT_BYTES):
+        out.insert(0, "RectConv")
     mixed = 4 * t * shape.outputs * shape.in_size[0] * shape.in_size[1]
     if shape.groups == 1 and shape.channels > 1 and (max_mixed_bytes is None
                                                     or mixed <= max_mixed_bytes):
@@ -338,7 +383,7 @@ def _kernel_choice(rule: FormRule, shape: LayerShape) -> FormChoice:
         shape, float("inf"), rule.mixed_max_bytes) else ())
     costs = {f: predict(f, shape, costs=rule.costs)
              for f in (*standard, *kernel_candidates(shape, rule.mixed_max_bytes))
-             if f in rule.costs}
+             if (f in rule.costs if f in standard else priced(f, shape, rule.costs))}
     best = min(costs, key=lambda f: (costs[f], f not in standard))  # a tie: standard ops
     others = ", ".join(f"{f} {costs[f]:.2f}" for f in costs if f != best)
     return FormChoice(best, f"predicted {costs[best]:.2f} ms; {others} ms", None, costs)

@@ -3,8 +3,9 @@ graph/kernel_ops.py; the kernels are native/, docs/kernels.md). Two forms:
 
 - "fused" (`replace_conv_fused`): one RectConv node with the Conv's weight, bias and
   attributes: sampling and weighting in one pass, for depthwise layers (whose per-group
-  GEMMs are tiny, where onnxruntime's DeformConv spends its time); it computes any grouped
-  Conv, but `default_form` keeps the others sampled.
+  GEMMs are tiny, where onnxruntime's DeformConv spends its time) and, where the cost model
+  says so, stems and narrow dense layers (geometry.forms.kernel_candidates); it computes any
+  grouped Conv, but `default_form` keeps the non-depthwise ones sampled.
 - "sampled" (`replace_conv_sampled`): RectSample (a deformed im2col, (N, C * K, Ho, Wo),
   channel c * K + t) and a 1x1 Conv whose weight is the Conv's reshaped in-graph to
   (O, C / group * K, 1, 1) (folded when the session is created: the file does not grow), so

@@ -3,7 +3,8 @@ plan and keeps the pass's DeformConv / mix+sample rule; `tiled` always tiles; `a
 the form of the lowest predicted time (tiled only by the `tiled_margin` setting), and never a
 tiled
 plan that the kernel bound capped; the prediction is the linear model of the features, which
-grow with the work they count.
+grow with the work they count. With --kernels, RectConv is offered to depthwise layers and
+to one-group layers within its fused bounds, and only by a table that prices the latter.
 """
 
 from __future__ import annotations
@@ -83,3 +84,38 @@ def test_features_grow_with_the_work():
     assert forms.predict("tiled", STEM, fine) > forms.predict("tiled", STEM, coarse)
     big = forms.LayerShape(3, 16, 1, (3, 3), (2, 2), (1, 1), (242, 320), (121, 160))
     assert forms.predict("DeformConv", big) > forms.predict("DeformConv", STEM)
+
+
+def _shape(c: int, o: int, k: int, group: int = 1, size=(120, 160)) -> forms.LayerShape:
+    return forms.LayerShape(c, o, group, (k, k), (1, 1), (1, 1), size, size)
+
+
+@pytest.mark.parametrize("shape, fused", [
+    (_shape(3, 64, 7), True),  # a 7x7 stem: 147 samples a pixel, 37 KiB of weights
+    (_shape(64, 64, 3), True),  # 576 samples, 144 KiB
+    (_shape(96, 24, 3), True),
+    (_shape(96, 96, 5, group=96), True),  # depthwise: no bound
+    (_shape(128, 128, 3), False),  # 1152 samples a pixel: past FUSED_MAX_SAMPLES
+    (_shape(64, 512, 3), False),  # 576 samples but 1.1 MiB of weights
+    (_shape(128, 128, 3, group=32), False),  # grouped
+])
+def test_rectconv_is_offered_to_depthwise_and_narrow_one_group_layers(shape, fused):
+    assert ("RectConv" in forms.kernel_candidates(shape)) == fused
+    assert "RectSample+Conv" in forms.kernel_candidates(shape)
+
+
+def test_a_table_without_one_group_coefficients_never_fuses_those_layers():
+    """A table fitted before RectConv took one-group layers (no dense_macs) would price
+    their product at nothing: it leaves them to the other forms, and still prices its
+    depthwise layers; the onnxruntime default prices both."""
+    old = next(n for n, t in forms.COST_MODELS.items()
+               if "RectConv" in t and "dense_macs" not in t["RectConv"])
+    stem, dw = _shape(3, 64, 7), _shape(96, 96, 5, group=96)
+    choice = forms.choose_form(_rule("exact", kernels=True, cost_model=old), stem, _never)
+    assert choice.formulation != "RectConv" and "RectConv" not in choice.costs
+    assert "RectConv" in forms.choose_form(_rule("exact", kernels=True, cost_model=old), dw,
+                                           _never).costs
+    new = forms.KERNEL_COST_MODELS["onnxruntime"]
+    choice = forms.choose_form(_rule("exact", kernels=True, cost_model=new), stem, _never)
+    assert "RectConv" in choice.costs
+    assert forms.features("RectConv", stem)["dense_macs"] == 64 * 3 * 49 * 120 * 160

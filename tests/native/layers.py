@@ -92,6 +92,7 @@ LAYERS = {
     "stem 7x7 stride 2": Layer(3, 16, 47, 63, (7, 7), stride=(2, 2), pads=(3, 3, 3, 3),
                                coarse=True),
     "stem asymmetric 4x3": Layer(3, 8, 20, 17, (4, 3), stride=(2, 2), pads=(1, 1, 2, 1)),
+    "four channels, outputs left over a vector": Layer(4, 19, 13, 17, (3, 3)),
     "taps off the border": Layer(8, 8, 12, 12, (3, 3), group=8, spread=30.0),
     "one-row map": Layer(4, 4, 1, 9, (3, 3), group=4),
     "rig of 2 cameras": Layer(16, 16, 21, 22, (5, 5), pads=(2, 2, 2, 2), group=16, cameras=2,

@@ -50,6 +50,8 @@ CONVS = [  # name, in, out, kernel, stride, pad, group
     ("dense2", 12, 8, 3, 1, 1, 1),  # dense's geometry: its field is shared
 ]
 DEPTHWISE = [c[0] for c in CONVS if c[1] == c[6]]
+# RectConv's layers: the depthwise ones and the one-group ones (all within its fused bounds)
+FUSED = [c[0] for c in CONVS if c[1] == c[6] or c[6] == 1]
 
 
 def network(batch: str | None = "N") -> onnx.ModelProto:
@@ -103,9 +105,10 @@ def forced(monkeypatch, form: str, runtime: str = "onnxruntime") -> str:
     cheapest form of every layer it may take: the choice is the cost model's, whatever it
     says."""
     name = f"test-{form}-{runtime}"
-    table = {f: {"plan": 1.0} for f in ("DeformConv", "mix+sample",
-                                        *forms.KERNEL_FORMULATIONS)}  # every form's T * P
-    table[form] = {"plan": 1e-9}
+    table = {f: {"plan": 1.0, "dense_plan": 1.0} for f in (  # every form's T * P
+        "DeformConv", "mix+sample", *forms.KERNEL_FORMULATIONS)}
+    table[form] = {"plan": 1e-9, "dense_plan": 1e-9}
+    table["RectConv"]["dense_macs"] = 0.0  # it prices RectConv's one-group layers
     monkeypatch.setitem(forms.COST_MODELS, name, table)
     monkeypatch.setitem(forms.COST_MODEL_RUNTIMES, name, runtime)
     return name
@@ -133,10 +136,12 @@ def test_each_layer_takes_the_form_its_cost_model_predicts_fastest(ort_kernels, 
         c, o, k, s, p, g = next(x[1:] for x in CONVS if x[0] == r.name)
         depthwise = c == g
         # DeformConv always; mix+sample where its structure allows (group 1, stride 1);
-        # RectSample+Conv always; RectConv for depthwise layers; mix+RectSum for group 1
+        # RectSample+Conv always; RectConv for depthwise layers and one-group ones within
+        # its fused bounds (each pixel's C * T samples <= 1024, the weights <= 256 KiB: all
+        # of these); mix+RectSum for group 1
         candidates = {"DeformConv", "RectSample+Conv"}
         candidates |= {"mix+sample"} if g == 1 and s == 1 else set()
-        candidates |= {"RectConv"} if depthwise else set()
+        candidates |= {"RectConv"} if depthwise or g == 1 else set()
         candidates |= {"mix+RectSum"} if g == 1 else set()
         candidates &= set(costs)
         assert r.formulation in candidates, r
@@ -157,10 +162,11 @@ def test_every_layer_in_one_kernel_form_equals_the_standard_rewrite(ort_kernels,
     report = rectonnx.Report()
     mine = rectonnx.rewrite(network(), camera, kernels=True, cost_model=name, report=report)
     got = {r.name: r.formulation for r in report.converted}
-    # RectConv: a candidate of the depthwise layers only, mix+RectSum of the group-1 ones;
-    # where the form is not a candidate, a tie keeps the standard form
+    # RectConv: a candidate of the depthwise and one-group layers (not the grouped one),
+    # mix+RectSum of the group-1 ones; where the form is not a candidate, a tie keeps the
+    # standard form
     takes = {c[0] for c in CONVS if form == "RectSample+Conv" or
-             (form == "RectConv" and c[1] == c[6]) or (form == "mix+RectSum" and c[6] == 1)}
+             (form == "RectConv" and c[0] in FUSED) or (form == "mix+RectSum" and c[6] == 1)}
     assert got == {c[0]: form if c[0] in takes else "DeformConv" for c in CONVS}
     op = {"RectConv": "RectConv", "RectSample+Conv": "RectSample", "mix+RectSum": "RectSum"}
     assert kernel_ops(mine) == [op[form]] * len(takes)
@@ -403,7 +409,7 @@ def test_check_compares_the_kernel_layers_and_catches_tampered_offsets(ort_kerne
         assert res.ok, [i for i in res.items if not i.ok]
         per_layer = [i for i in res.items if i.what.startswith(f"{form} vs")]
         assert {i.name for i in per_layer} == (
-            set(DEPTHWISE) if form == "RectConv" else {c[0] for c in CONVS if c[6] == 1}
+            set(FUSED) if form == "RectConv" else {c[0] for c in CONVS if c[6] == 1}
             if form == "mix+RectSum" else {c[0] for c in CONVS})
         assert {"numpy", "torchvision"} <= {w for i in per_layer for w in i.what.split()}
         assert all(i.value <= 1e-5 for i in per_layer)
@@ -451,7 +457,7 @@ def test_check_of_an_openvino_kernels_model_in_openvino(ov_kernels, woodscape, t
     res = rectonnx.check(src, cam, out, runtime="openvino", use_torch=False)
     assert res.ok, [i for i in res.items if not i.ok]
     per_layer = {i.name for i in res.items if i.what.startswith(f"{form} vs")}
-    assert per_layer == (set(DEPTHWISE) if form == "RectConv" else {
+    assert per_layer == (set(FUSED) if form == "RectConv" else {
         c[0] for c in CONVS if c[6] == 1} if form == "mix+RectSum" else {c[0] for c in CONVS})
 
 

@@ -24,10 +24,10 @@ exact form of each timed as above; then per form the cost model's coefficients f
 non-negative least squares (tools/support/costs.py), each layer's measured and predicted
 ms, and the table to paste into geometry/forms.py's COST_MODELS under a name of the
 runtime, the machine and the date (COST_MODEL_RUNTIMES, KERNEL_COST_MODELS). RectConv is
-timed and fitted on the depthwise layers, the only ones it is a candidate for
-(geometry.forms.kernel_candidates). `--refit` reads the timings table a --fit printed and
-fits again (a change of the features needs no new timings). Compare rows of one run only,
-on a quiet machine.
+timed and fitted on the layers it is a candidate for (geometry.forms.kernel_candidates:
+depthwise ones, and one-group ones within its fused bounds, priced by their own features).
+`--refit` reads the timings table a --fit printed and fits again (a change of the features
+needs no new timings). Compare rows of one run only, on a quiet machine.
 """
 
 from __future__ import annotations
@@ -83,6 +83,8 @@ FIT_LAYERS = [
     (256, 256, 3, 1, 1, 2, 61, 80), (512, 512, 3, 1, 1, 4, 61, 80),
     (2048, 512, 3, 1, 1, 1, 61, 80), (96, 24, 3, 1, 1, 1, 120, 160),
     (256, 64, 3, 1, 1, 1, 121, 160), (128, 128, 3, 1, 32, 1, 60, 80),
+    # narrow dense layers within RectConv's fused bounds (geometry.forms.kernel_candidates)
+    (32, 64, 3, 1, 1, 1, 121, 160), (16, 32, 3, 2, 1, 1, 242, 320),
 ]
 
 

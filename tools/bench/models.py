@@ -80,7 +80,10 @@ def peak_session_mb(path: str, threads: int, runtime: str = "onnxruntime",
 def profile_run(path: str, feeds, threads: int, tmp: Path) -> tuple[dict, dict]:
     """onnxruntime's profiler over two runs: mean ms by op type and by node name (a session
     of its own: rectonnx.runtimes' sessions sum the profile by op type only)."""
+    import onnx
     import onnxruntime as ort
+
+    from rectonnx.runtimes import kernels
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
@@ -88,6 +91,8 @@ def profile_run(path: str, feeds, threads: int, tmp: Path) -> tuple[dict, dict]:
     so.log_severity_level = 3
     so.enable_profiling = True
     so.profile_file_prefix = str(tmp / "prof")
+    if kernels.uses_kernels(onnx.load(path, load_external_data=False)):
+        kernels.register_onnxruntime(so)  # a --kernels rewrite's ops
     s = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
     for _ in range(2):
         s.run(None, feeds)

@@ -10,16 +10,18 @@ import numpy as np
 
 def fit_costs(samples: dict) -> dict:
     """Per formulation, the non-negative coefficients (ms per unit of each feature) that
-    minimise the squared relative errors of the predicted times: [(features, ms), ...]."""
+    minimise the squared relative errors of the predicted times: [(features, ms), ...]
+    (a feature a sample does not have is 0 there: RectConv's depthwise and one-group
+    layers name their work differently)."""
     from scipy.optimize import nnls
 
     coefs = {}
     for f, rows in samples.items():
         if not rows:
             continue
-        names = list(rows[0][0])
+        names = list(dict.fromkeys(n for r in rows for n in r[0]))
         y = np.array([r[1] for r in rows])
-        a = np.array([[r[0][n] for n in names] for r in rows]) / y[:, None]
+        a = np.array([[r[0].get(n, 0.0) for n in names] for r in rows]) / y[:, None]
         scale = a.max(axis=0)
         scale[scale == 0] = 1
         x, _ = nnls(a / scale, np.ones(len(y)))

@@ -174,6 +174,66 @@ inline void sample_pixel(const float* xn, int64_t C, const int32_t* base, const 
   }
 }
 
+// Few-channel inputs (stems, C <= 4): every pixel's channels padded with zeros to one
+// 4-float vector (a copy from NCHW or from channels-last rows), so each bilinear corner is
+// one load.
+typedef float v4 __attribute__((vector_size(16)));
+typedef float v4u __attribute__((vector_size(16), aligned(4), __may_alias__));
+
+const float* padded4_input(const float* x, int64_t batch, int64_t C, int64_t H, int64_t W,
+                           bool channels_last, const Parallel& par,
+                           std::unique_ptr<Scratch>* scratch) {
+  scratch->reset(new Scratch(size_t(batch * H * W * 4)));
+  float* dst = (*scratch)->get();
+  parallel_for(par, size_t(batch * H), [&](size_t i) {
+    const int64_t b = int64_t(i) / H, y = int64_t(i) % H;
+    float* d = dst + (b * H + y) * W * 4;
+    for (int64_t xx = 0; xx < W; ++xx)
+      for (int64_t c = 0; c < 4; ++c)
+        d[xx * 4 + c] = c >= C ? 0.0f
+                        : channels_last ? x[((b * H + y) * W + xx) * C + c]
+                                        : x[((b * C + c) * H + y) * W + xx];
+  });
+  return dst;
+}
+
+// The samples of one output pixel of a few-channel input (padded4_input's rows, sx4 / sy4
+// its corner strides): s[t * C + c]. Each tap stores a whole vector; the next tap's store
+// overwrites its padding lanes, so s needs 4 - C floats of slack past K * C.
+inline void sample_pixel4(const float* x4, int64_t C, const int32_t* base, const float* w4,
+                          int64_t K, int64_t sx4, int64_t sy4, float* s) {
+  for (int64_t t = 0; t < K; ++t) {
+    const float* r0 = x4 + int64_t(base[t]) * 4;
+    const v4 v = w4[4 * t] * *reinterpret_cast<const v4u*>(r0) +
+                 w4[4 * t + 1] * *reinterpret_cast<const v4u*>(r0 + sx4) +
+                 w4[4 * t + 2] * *reinterpret_cast<const v4u*>(r0 + sy4) +
+                 w4[4 * t + 3] * *reinterpret_cast<const v4u*>(r0 + sy4 + sx4);
+    *reinterpret_cast<v4u*>(s + t * C) = v;
+  }
+}
+
+// A one-group layer's product for NP pixels (their samples s + n * ps, the K * C products'
+// index k = t * C + ci running over both) and output channels [o0, o0 + R * VL): each
+// weight vector loaded once for the NP pixels, one flat loop over k
+template <int R, int NP>
+inline void mac_flat(const float* s, int64_t nk, int64_t ps, const float* w, int64_t O,
+                     const float* bias, int64_t o0, float* out) {
+  vf acc[NP][R];
+  for (int n = 0; n < NP; ++n)
+    for (int q = 0; q < R; ++q) acc[n][q] = load(bias + o0 + q * VL);
+  const float* wk = w + o0;
+  for (int64_t k = 0; k < nk; ++k, wk += O) {
+    vf wv[R];
+    for (int q = 0; q < R; ++q) wv[q] = load(wk + q * VL);
+    for (int n = 0; n < NP; ++n) {
+      const vf v = bcast(s[n * ps + k]);
+      for (int q = 0; q < R; ++q) acc[n][q] += v * wv[q];
+    }
+  }
+  for (int n = 0; n < NP; ++n)
+    for (int q = 0; q < R; ++q) store(out + n * O + o0 + q * VL, acc[n][q]);
+}
+
 // A group's product for NP pixels (their samples s + n * ps, [t][c]) and output
 // channels [o0, o0 + R * VL): out[n * O + o] = bias[o] + sum_{t, ci} s[t][ci] w[t][ci][o]
 // (w: the group's weights, [t][ci][og])
@@ -211,6 +271,19 @@ inline void mac_scalar(const float* s, int64_t K, int64_t C, int64_t ps, int64_t
           acc += w[(t * cg + ci) * og + o] * s[n * ps + t * C + ci];
       out[n * O + o] = acc;
     }
+}
+
+// mac_flat over all O output channels for NP pixels: blocks of R vectors (NP * R
+// accumulators + R weights + a broadcast within 16 registers), then single vectors, then
+// the channels left over a vector
+template <int NP>
+inline void mac_flat_all(const float* s, int64_t K, int64_t C, int64_t ps, const float* w,
+                         int64_t O, const float* bias, float* out) {
+  constexpr int R = NP >= 3 ? 2 : 4;
+  int64_t o = 0;
+  for (; o + R * VL <= O; o += R * VL) mac_flat<R, NP>(s, ps, ps, w, O, bias, o, out);
+  for (; o + VL <= O; o += VL) mac_flat<1, NP>(s, ps, ps, w, O, bias, o, out);
+  if (o < O) mac_scalar(s, K, C, ps, C, w, O, bias, o, out, O, NP);
 }
 
 // One output pixel of RectSum, channels [c0, c0 + R * VL): out[o] = bias[o] + sum_t the
@@ -262,20 +335,30 @@ void rect_conv(const ConvArgs& a) {
   const int64_t sx = plan.ox * C, sy = plan.oy * C;
   const int64_t ps = K * C;  // a pixel's samples' stride in s
 
+  // one group: a flat product over k = t * C + ci for up to 6 pixels at a time (2 where
+  // their samples would crowd the cache); few channels: their samples from 4-float pixels
+  const bool flat = g.win.group == 1 && !depthwise;
+  const bool few = flat && C <= 4 && G == 1;
+  const int64_t npb = !flat ? 2 : ps <= 1024 ? 6 : 2;
   std::unique_ptr<Scratch> scratch;
-  const float* xs = channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
-                                        &scratch);
+  const float* xs = few ? padded4_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
+                                        &scratch)
+                        : channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last,
+                                              *a.par, &scratch);
+  const int64_t px = few ? 4 : C;  // floats per input pixel in xs
 
   // pixel blocks: a task's output tile (block x O floats) stays within ~64 KiB
-  const int64_t block = std::max<int64_t>(8, std::min<int64_t>(256, 16384 / std::max<int64_t>(O, 1)));
+  // (a whole number of the product's pixel groups)
+  int64_t block = std::max<int64_t>(8, std::min<int64_t>(256, 16384 / std::max<int64_t>(O, 1)));
+  block -= block % npb;
   const int64_t blocks = (P + block - 1) / block;
   parallel_for(*a.par, size_t(a.batch * blocks), [&](size_t task) {
     const int64_t b = int64_t(task) / blocks, p0 = (int64_t(task) % blocks) * block;
     const int64_t pn = std::min(block, P - p0);
     const int64_t cam = b % plan.cameras;
-    const float* xn = xs + b * H * W * C;
+    const float* xn = xs + b * H * W * px;
     std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
-    std::vector<float> s(depthwise ? 0 : size_t(2 * ps));  // two pixels' samples
+    std::vector<float> s(depthwise ? 0 : size_t(npb * ps + 4));  // npb pixels' samples
     if (depthwise) {
       // channel chunks outside, pixels inside: a chunk's input rows stay in cache while the
       // block's pixels walk over them
@@ -300,8 +383,34 @@ void rect_conv(const ConvArgs& a) {
           c = r ? c + r * VL : c1;
         }
       }
+    } else if (flat) {
+      const int64_t sx4 = plan.ox * 4, sy4 = plan.oy * 4;
+      for (int64_t p = 0; p < pn; p += npb) {
+        const int np = int(std::min(npb, pn - p));
+        for (int q = 0; q < np; ++q) {
+          const size_t e = plan.entry(cam, 0) + size_t((p0 + p + q) * K);
+          if (few)
+            sample_pixel4(xn, C, plan.base.data() + e, plan.weight.data() + 4 * e, K, sx4,
+                          sy4, s.data() + q * ps);
+          else
+            for (int64_t gi = 0; gi < G; ++gi) {
+              const size_t eg = plan.entry(cam, gi) + size_t((p0 + p + q) * K);
+              sample_pixel(xn, C, plan.base.data() + eg, plan.weight.data() + 4 * eg, K, sx,
+                           sy, gi * cpg, (gi + 1) * cpg, s.data() + q * ps);
+            }
+        }
+        float* out = tile.get() + p * O;
+        switch (np) {
+          case 6: mac_flat_all<6>(s.data(), K, C, ps, a.wt, O, a.bias, out); break;
+          case 5: mac_flat_all<5>(s.data(), K, C, ps, a.wt, O, a.bias, out); break;
+          case 4: mac_flat_all<4>(s.data(), K, C, ps, a.wt, O, a.bias, out); break;
+          case 3: mac_flat_all<3>(s.data(), K, C, ps, a.wt, O, a.bias, out); break;
+          case 2: mac_flat_all<2>(s.data(), K, C, ps, a.wt, O, a.bias, out); break;
+          default: mac_flat_all<1>(s.data(), K, C, ps, a.wt, O, a.bias, out);
+        }
+      }
     } else {
-      // the general layer, two pixels at a time: every tap's samples (s), then per group
+      // grouped layers, two pixels at a time: every tap's samples (s), then per group
       // and block of output channels a register-held product with the weights
       // ([group][t][ci][o]), each weight vector loaded once for both pixels
       for (int64_t p = 0; p < pn; p += 2) {
