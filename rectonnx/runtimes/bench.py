@@ -2,10 +2,14 @@
 this machine, measured the way a user would before shipping it.
 
 - Time: both models open side by side in one process (same runtime, same thread count);
-  after the warm-up runs they run interleaved, the order turning every round (original,
+  after the warm-up runs they run in alternating blocks of up to BLOCK timed runs, each
+  block after one untimed run of its model, the order turning every round (original,
   rewritten; rewritten, original; ...), so that a change in the machine's load falls on
-  both. Reported: each model's median, quartiles, min and max (ms) and the ratio of the
-  medians (rewritten / original).
+  both. Not run by run: onnxruntime's threads spin for more work after a run, and a model
+  run right after the other shares the cores with them (PP-OCRv4's original took 70-89 ms
+  alternated run by run against 40 ms in blocks, which made its rewrite's ratio look 1.3x
+  instead of 1.7x). Reported: each model's median, quartiles, min and max (ms) and the ratio
+  of the medians (rewritten / original).
 - Memory: each model is opened in a fresh child process that imports the runtime, opens
   the session and runs the model once; reported are that process's peak resident set
   (/proc's VmHWM, native memory included, which tracemalloc would not see; not ru_maxrss,
@@ -48,6 +52,7 @@ from .sessions import open_session, runtime_version
 
 BENCH_SCHEMA = 1  # version of the `bench --json` document
 PROFILE_RUNS = 3  # runs of each model under the profiler
+BLOCK = 5  # timed runs of one model in a row (module docstring)
 # --threads: at most this many per core (onnxruntime spent 40 s creating 3000 threads and
 # crashed at 100000); oversubscribing a little is a measurement, thousands are a typo
 MAX_THREADS_PER_CORE = 4
@@ -99,7 +104,8 @@ class BenchResult:
     def as_dict(self) -> dict:
         return {"schema": BENCH_SCHEMA, "rectonnx": __version__, "runtime": self.runtime,
                 "runtime_version": self.runtime_version, "threads": self.threads,
-                "runs": self.runs, "warmup": self.warmup, "order": "interleaved, alternating",
+                "runs": self.runs, "warmup": self.warmup,
+                "order": f"alternating blocks of up to {BLOCK} runs, each after an untimed run",
                 "inputs": self.inputs, "cpu": self.cpu, "memory": MEMORY_NOTE,
                 "profile_runs": self.profile_runs, "original": asdict(self.original),
                 "rewritten": asdict(self.rewritten), "ratio": self.ratio}
@@ -384,7 +390,8 @@ def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxru
     version = runtime_version(runtime)
     cpu = cpu_info()
     n_prof = min(PROFILE_RUNS, runs) if profile else 0
-    total = 2 + 2 * warmup + 2 * runs + (2 + 2 * n_prof if profile else 0) + \
+    blocks = [min(BLOCK, runs - b) for b in range(0, runs, BLOCK)]
+    total = 2 + 2 * warmup + 2 * (runs + len(blocks)) + (2 + 2 * n_prof if profile else 0) + \
         (2 if memory else 0)
     done = 0
 
@@ -412,13 +419,16 @@ def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxru
             _run(s, feeds, p, runtime)
             step(f"warm-up {k + 1}/{warmup}, {what}")
     times: list[list[float]] = [[], []]
-    for k in range(runs):
-        order = (0, 1) if k % 2 == 0 else (1, 0)
-        for i in order:
-            t0 = time.perf_counter()
-            _run(sessions[i], feeds, paths[i], runtime)
-            times[i].append(time.perf_counter() - t0)
-            step(f"run {k + 1}/{runs}, {('original', 'rewritten')[i]}")
+    for k, n in enumerate(blocks):
+        for i in ((0, 1) if k % 2 == 0 else (1, 0)):
+            what = ("original", "rewritten")[i]
+            _run(sessions[i], feeds, paths[i], runtime)  # untimed: the other's threads
+            step(f"block {k + 1}/{len(blocks)}, {what}, untimed run")
+            for _ in range(n):
+                t0 = time.perf_counter()
+                _run(sessions[i], feeds, paths[i], runtime)
+                times[i].append(time.perf_counter() - t0)
+                step(f"run {len(times[i])}/{runs}, {what}")
     del sessions
     result = [_stats(t, p, mb) for t, p, mb in zip(times, paths, sizes, strict=True)]
     if profile:
@@ -449,7 +459,7 @@ def bench_table(res: BenchResult, top: int = 12) -> str:
     ins = ", ".join(f"{n} {'x'.join(map(str, d))}" for n, d in res.inputs.items())
     lines = [f"rectonnx bench: {res.runtime} {res.runtime_version}, "
              f"{res.threads or 'default'} threads, {res.runs} runs after {res.warmup} warm-up "
-             f"each, interleaved; input {ins}", cpu_line(res.cpu)]
+             f"each, in alternating blocks; input {ins}", cpu_line(res.cpu)]
     rows = [("model", "median ms", "q1-q3 ms", "min-max ms", "file MB", "peak RSS MB",
              "session MB", "with a run MB")]
     for what, m in (("original", res.original), ("rewritten", res.rewritten)):

@@ -140,7 +140,8 @@ def test_progress_bar_on_a_terminal(rewritten, monkeypatch):
                   "--no-memory", "--no-profile"])
     assert rc == 0
     text = term.getvalue()
-    assert "rectonnx: bench [" in text and "] 6/6 run 2/2" in text  # 2 opens + 2 x 2 runs
+    # 2 opens, then per model one untimed run and its block of 2 timed runs
+    assert "rectonnx: bench [" in text and "] 8/8 run 2/2" in text
     assert text.endswith("\r\033[K")
 
 

@@ -2,7 +2,7 @@
 runtime's own DeformConv, in onnxruntime (or OpenVINO), on this machine; and the fit of the
 kernels' cost models (rectonnx/geometry/forms.py) to such timings.
 
-    python -m tools.bench.kernels [--runs 15] [--threads 2] [--runtime onnxruntime]
+    python -m tools.bench.kernels [--runs 15] [--block 1] [--threads 2] [--runtime onnxruntime]
                                   [--only dw3,dw5,dw5_wide,stem,dense,grouped]
     python -m tools.bench.kernels --fit [--runs 7] [--runtime openvino]
     python -m tools.bench.kernels --refit OUTPUT.txt   # the fit again, from a --fit's output
@@ -157,10 +157,12 @@ def layer_shape(c, o, k, s, g, d, h, w) -> forms.LayerShape:
 
 
 def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warmup: int,
-               names: tuple[str, ...]) -> list[tuple[str, float, float, float]]:
+               names: tuple[str, ...], block: int = 1) -> list[tuple[str, float, float, float]]:
     """(form, median ms, x Conv, max diff / scale against DeformConv) of one layer
     (C, O, k, stride, group, dilation, H, W) in each form of `names` ("Conv" and
-    "DeformConv" among them), timed interleaved, the order turning every round."""
+    "DeformConv" among them), timed interleaved, the order turning every round (`block`
+    > 1: each form's runs `block` in a row after an untimed one, as
+    tools.support.common.interleaved says why)."""
     c, o, k, s, g, d, h, w = layer
     proto = conv_model(c, o, k, s, g, h, w, d=d)
     cam = camera.resized(w, h)
@@ -175,9 +177,12 @@ def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warm
     order = list(names)
     for r in range(runs):
         for f in (order if r % 2 == 0 else order[::-1]):
-            t0 = time.perf_counter()
-            sessions[f].run({"x": x})
-            times[f].append(time.perf_counter() - t0)
+            if block > 1:
+                sessions[f].run({"x": x})  # untimed: the previous form's spinning threads
+            for _ in range(block):
+                t0 = time.perf_counter()
+                sessions[f].run({"x": x})
+                times[f].append(time.perf_counter() - t0)
     conv = statistics.median(times["Conv"])
     ref = outs["DeformConv"]
     scale = float(np.abs(ref).max())
@@ -189,10 +194,11 @@ def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warm
     return rows
 
 
-def bench_layer(name: str, camera, runtime: str, threads: int, runs: int, warmup: int
-                ) -> list[tuple[str, float, float, float]]:
+def bench_layer(name: str, camera, runtime: str, threads: int, runs: int, warmup: int,
+                block: int = 1) -> list[tuple[str, float, float, float]]:
     c, o, k, s, g, h, w = LAYERS[name]
-    return time_forms((c, o, k, s, g, 1, h, w), camera, runtime, threads, runs, warmup, FORMS)
+    return time_forms((c, o, k, s, g, 1, h, w), camera, runtime, threads, runs, warmup, FORMS,
+                      block)
 
 
 def describe(c, o, k, s, g, h, w, d: int = 1) -> str:
@@ -261,7 +267,11 @@ def main() -> None:
                     help="time every exact form of FIT_LAYERS and fit the cost model")
     ap.add_argument("--refit", metavar="OUTPUT", help="fit again from a --fit's output")
     ap.add_argument("--calib", default=str(WOODSCAPE))
+    ap.add_argument("--block", type=int, default=1,
+                    help="timed runs of a form in a row per round, after an untimed one")
     args = ap.parse_args()
+    if args.block < 1:
+        ap.error(f"--block must be at least 1, got {args.block}")
     if args.refit:
         refit(args.refit)
         return
@@ -269,7 +279,7 @@ def main() -> None:
     runs = args.runs if args.runs is not None else 7 if args.fit else 15
     what = "cost-model fit" if args.fit else "bench_kernels"
     print(f"{what}: {args.runtime}, {args.threads} threads, {runs} runs "
-          f"interleaved after {args.warmup} warm-up; {kernels_isa()}")
+          f"interleaved (blocks of {args.block}) after {args.warmup} warm-up; {kernels_isa()}")
     print(cpu_line(cpu_info()))
     if args.fit:
         fit(camera, args.runtime, args.threads, runs, args.warmup)
@@ -282,7 +292,7 @@ def main() -> None:
         c, o, k, s, g, h, w = LAYERS[name]
         shape = describe(c, o, k, s, g, h, w)
         for f, ms, ratio, diff in bench_layer(name, camera, args.runtime, threads=args.threads,
-                                              runs=runs, warmup=args.warmup):
+                                              runs=runs, warmup=args.warmup, block=args.block):
             d = "-" if f == "Conv" else f"{diff:.1e}"
             print(f"| {name} | {shape} | {f} | {ms:.2f} | {ratio:.2f} | {d} |", flush=True)
     print(cpu_line(cpu_info()))

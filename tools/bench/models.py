@@ -2,14 +2,16 @@
 (or OpenVINO).
 
     python -m tools.bench.models [--models fcn,deeplab,lraspp,ppocr] [--sizes 483x640,966x1280]
-                                 [--runs 5] [--threads 2] [--variants 'default;kernels']
+                                 [--runs 5] [--block 1] [--threads 2] [--variants 'default;kernels']
                                  [--runtime onnxruntime] [--static] [--profile] [--markdown]
 
 For each model and input size: export (torchvision models, random weights, dynamo exporter)
 or load (PP-OCRv4 from the rapidocr wheel), rewrite for the WoodScape front camera resized to
 that size (`--target` the runtime's: the rewrite is made for where it runs), then time the
 original and the rewritten models in the runtime with the same session options, runs
-interleaved (original, rewritten, original, ...), and report medians and their ratio. The
+interleaved (original, rewritten, original, ...; with `--block N`, N runs of each in a row
+after an untimed one, which onnxruntime needs: tools.support.common.interleaved), and report
+medians and their ratio. The
 `kernels` variant is the rewrite with --kernels (the native kernels' ops where the runtime's
 cost model says they pay; rectonnx.runtimes loads the library), beside `default`. Also: file
 sizes, peak resident memory of a process that only creates the session (a child process
@@ -175,7 +177,7 @@ def variant_settings(v: str) -> dict:
 
 def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
               tmp: Path, variants: list[str], runtime: str = "onnxruntime",
-              static: bool = False) -> list[dict]:
+              static: bool = False, block: int = 1) -> list[dict]:
     """One model and size: the original and every variant's rewrite (for `runtime`), timed
     interleaved in the same process (original, variant 1, variant 2, ..., repeated `runs`
     times) in `runtime`; `static` (OpenVINO): every model reshaped to (1, 3, h, w) first."""
@@ -209,7 +211,7 @@ def bench_one(name: str, h: int, w: int, runs: int, threads: int, profile: bool,
     for s in sessions:  # warm-up
         s.run(feeds)
     times = list(interleaved({i: (lambda s=s: s.run(feeds)) for i, s in enumerate(sessions)},
-                             runs).values())
+                             runs, block).values())
     orig_ms = median_ms(times[0])
     orig_mem = peak_session_mb(str(src), threads, runtime, shape)
     rows = []
@@ -257,9 +259,14 @@ def main() -> None:
                     help="OpenVINO: reshape every model to its benchmarked input (1, 3, H, W) "
                          "before compiling, as OpenVINO advises for its CPU plugin")
     ap.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    ap.add_argument("--block", type=int, default=1,
+                    help="timed runs of a session in a row per round, after an untimed one "
+                         "(tools.support.common.interleaved: onnxruntime needs it)")
     args = ap.parse_args()
     if args.static and args.runtime != "openvino":
         ap.error("--static is for --runtime openvino (Model.reshape)")
+    if args.block < 1:
+        ap.error(f"--block must be at least 1, got {args.block}")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.models.split(","):
@@ -268,7 +275,7 @@ def main() -> None:
                 h, w = (int(v) for v in size.split("x"))
                 for row in bench_one(name, h, w, args.runs, args.threads, args.profile,
                                      Path(tmp), args.variants.split(";"), args.runtime,
-                                     args.static):
+                                     args.static, args.block):
                     rows.append(row)
                     print(json.dumps(row), flush=True)
     if args.markdown:

@@ -1,0 +1,29 @@
+"""The benchmarks' timing loop (tools.support.common.interleaved): every round runs each call
+in turn; with a block, each call once untimed and then `block` times timed in a row, so a
+session is never timed right after another session's run (onnxruntime's threads spin)."""
+
+from __future__ import annotations
+
+import pytest
+
+from tools.support.common import interleaved
+
+
+def test_run_by_run_times_every_call_in_order():
+    seen = []
+    times = interleaved({"a": lambda: seen.append("a"), "b": lambda: seen.append("b")}, 3)
+    assert seen == ["a", "b"] * 3
+    assert {k: len(v) for k, v in times.items()} == {"a": 3, "b": 3}
+
+
+def test_blocks_run_each_call_in_a_row_after_an_untimed_run():
+    seen = []
+    times = interleaved({"a": lambda: seen.append("a"), "b": lambda: seen.append("b")}, 2,
+                        block=3)
+    assert seen == (["a"] * 4 + ["b"] * 4) * 2  # one untimed, three timed, per round
+    assert {k: len(v) for k, v in times.items()} == {"a": 6, "b": 6}
+
+
+def test_a_block_below_one_is_refused():
+    with pytest.raises(ValueError, match="block must be at least 1"):
+        interleaved({"a": lambda: None}, 1, block=0)
