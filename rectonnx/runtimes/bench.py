@@ -3,13 +3,13 @@ this machine, measured the way a user would before shipping it.
 
 - Time: both models open side by side in one process (same runtime, same thread count);
   after the warm-up runs they run in alternating blocks of up to BLOCK timed runs, each
-  block after one untimed run of its model, the order turning every round (original,
-  rewritten; rewritten, original; ...), so that a change in the machine's load falls on
-  both. Not run by run: onnxruntime's threads spin for more work after a run, and a model
-  run right after the other shares the cores with them (PP-OCRv4's original took 70-89 ms
-  alternated run by run against 40 ms in blocks, which made its rewrite's ratio look 1.3x
-  instead of 1.7x). Reported: each model's median, quartiles, min and max (ms) and the ratio
-  of the medians (rewritten / original).
+  block after SETTLE_S of untimed runs of its model (at least one), the order turning every
+  round (original, rewritten; rewritten, original; ...), so that a change in the machine's
+  load falls on both. Not run by run: onnxruntime's threads spin for more work after a run,
+  and a model run right after the other shares the cores with them (for 50-120 ms:
+  PP-OCRv4's original took 70-89 ms alternated run by run against 37-40 ms alone, which made
+  its rewrite's ratio look 1.3x instead of 1.7x). Reported: each model's median, quartiles,
+  min and max (ms) and the ratio of the medians (rewritten / original).
 - Memory: each model is opened in a fresh child process that imports the runtime, opens
   the session and runs the model once; reported are that process's peak resident set
   (/proc's VmHWM, native memory included, which tracemalloc would not see; not ru_maxrss,
@@ -53,6 +53,7 @@ from .sessions import open_session, runtime_version
 BENCH_SCHEMA = 1  # version of the `bench --json` document
 PROFILE_RUNS = 3  # runs of each model under the profiler
 BLOCK = 5  # timed runs of one model in a row (module docstring)
+SETTLE_S = 0.25  # untimed runs before each block, at least one (onnxruntime spun 50-120 ms)
 # --threads: at most this many per core (onnxruntime spent 40 s creating 3000 threads and
 # crashed at 100000); oversubscribing a little is a measurement, thousands are a typo
 MAX_THREADS_PER_CORE = 4
@@ -105,7 +106,8 @@ class BenchResult:
         return {"schema": BENCH_SCHEMA, "rectonnx": __version__, "runtime": self.runtime,
                 "runtime_version": self.runtime_version, "threads": self.threads,
                 "runs": self.runs, "warmup": self.warmup,
-                "order": f"alternating blocks of up to {BLOCK} runs, each after an untimed run",
+                "order": f"alternating blocks of up to {BLOCK} runs, each after {SETTLE_S} s "
+                         "of untimed runs",
                 "inputs": self.inputs, "cpu": self.cpu, "memory": MEMORY_NOTE,
                 "profile_runs": self.profile_runs, "original": asdict(self.original),
                 "rewritten": asdict(self.rewritten), "ratio": self.ratio}
@@ -422,8 +424,11 @@ def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxru
     for k, n in enumerate(blocks):
         for i in ((0, 1) if k % 2 == 0 else (1, 0)):
             what = ("original", "rewritten")[i]
-            _run(sessions[i], feeds, paths[i], runtime)  # untimed: the other's threads
-            step(f"block {k + 1}/{len(blocks)}, {what}, untimed run")
+            t0 = time.perf_counter()  # untimed: the other model's spinning threads
+            _run(sessions[i], feeds, paths[i], runtime)
+            while time.perf_counter() - t0 < SETTLE_S:
+                _run(sessions[i], feeds, paths[i], runtime)
+            step(f"block {k + 1}/{len(blocks)}, {what}, untimed runs")
             for _ in range(n):
                 t0 = time.perf_counter()
                 _run(sessions[i], feeds, paths[i], runtime)

@@ -54,7 +54,7 @@ from rectonnx.runtimes import open_session
 from rectonnx.runtimes.bench import cpu_info, cpu_line
 from rectonnx.runtimes.kernels import onnxruntime_library
 from rectonnx.settings import Settings
-from tools.support.common import WOODSCAPE
+from tools.support.common import SETTLE_S, WOODSCAPE
 from tools.support.costs import print_fit
 
 LAYERS = {  # name: C, O, kernel, stride, group, input H, W
@@ -161,7 +161,7 @@ def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warm
     """(form, median ms, x Conv, max diff / scale against DeformConv) of one layer
     (C, O, k, stride, group, dilation, H, W) in each form of `names` ("Conv" and
     "DeformConv" among them), timed interleaved, the order turning every round (`block`
-    > 1: each form's runs `block` in a row after an untimed one, as
+    > 1: each form's runs `block` in a row after SETTLE_S of untimed ones, as
     tools.support.common.interleaved says why)."""
     c, o, k, s, g, d, h, w = layer
     proto = conv_model(c, o, k, s, g, h, w, d=d)
@@ -177,8 +177,11 @@ def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warm
     order = list(names)
     for r in range(runs):
         for f in (order if r % 2 == 0 else order[::-1]):
-            if block > 1:
-                sessions[f].run({"x": x})  # untimed: the previous form's spinning threads
+            if block > 1:  # untimed: the previous form's spinning threads
+                t0 = time.perf_counter()
+                sessions[f].run({"x": x})
+                while time.perf_counter() - t0 < SETTLE_S:
+                    sessions[f].run({"x": x})
             for _ in range(block):
                 t0 = time.perf_counter()
                 sessions[f].run({"x": x})
@@ -268,7 +271,7 @@ def main() -> None:
     ap.add_argument("--refit", metavar="OUTPUT", help="fit again from a --fit's output")
     ap.add_argument("--calib", default=str(WOODSCAPE))
     ap.add_argument("--block", type=int, default=1,
-                    help="timed runs of a form in a row per round, after an untimed one")
+                    help="timed runs of a form in a row per round, after 0.25 s of untimed ones")
     args = ap.parse_args()
     if args.block < 1:
         ap.error(f"--block must be at least 1, got {args.block}")

@@ -10,8 +10,8 @@ or load (PP-OCRv4 from the rapidocr wheel), rewrite for the WoodScape front came
 that size (`--target` the runtime's: the rewrite is made for where it runs), then time the
 original and the rewritten models in the runtime with the same session options, runs
 interleaved (original, rewritten, original, ...; with `--block N`, N runs of each in a row
-after an untimed one, which onnxruntime needs: tools.support.common.interleaved), and report
-medians and their ratio. The
+after 0.25 s of untimed ones, which onnxruntime needs: tools.support.common.interleaved),
+and report medians and their ratio. The
 `kernels` variant is the rewrite with --kernels (the native kernels' ops where the runtime's
 cost model says they pay; rectonnx.runtimes loads the library), beside `default`. Also: file
 sizes, peak resident memory of a process that only creates the session (a child process
@@ -260,7 +260,7 @@ def main() -> None:
                          "before compiling, as OpenVINO advises for its CPU plugin")
     ap.add_argument("--markdown", action="store_true", help="print a Markdown table")
     ap.add_argument("--block", type=int, default=1,
-                    help="timed runs of a session in a row per round, after an untimed one "
+                    help="timed runs of a session in a row per round, after 0.25 s of untimed ones "
                          "(tools.support.common.interleaved: onnxruntime needs it)")
     args = ap.parse_args()
     if args.static and args.runtime != "openvino":

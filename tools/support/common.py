@@ -95,24 +95,30 @@ def relative_error(actual: np.ndarray, expected: np.ndarray) -> float:
     return float(np.abs(actual - expected).max() / np.abs(expected).max())
 
 
+SETTLE_S = 0.25  # untimed runs before a block (interleaved): onnxruntime's spin window
+
+
 def interleaved(calls: Mapping[str, Callable[[], object]], runs: int,
                 block: int = 1) -> dict[str, list[float]]:
     """The seconds of each call over `runs` rounds, the calls one after the other in each
     round (in the mapping's order), so that a change in the machine's load falls on all of
     them. Every round is timed: warm the calls up first. `block` > 1: in each round every
-    call runs once untimed, then `block` times timed, in a row. onnxruntime's intra-op
-    threads spin for more work after a run, so a session run right after another's shares
-    the cores with them: alternated run by run, PP-OCRv4's original took 70-78 ms against
-    37 ms alone (its many short parallel ops suffer most), which flattered the rewrite's
-    ratio (1.31-1.46x alternated, 1.50-1.71x in blocks); OpenVINO's sessions ran alternated
-    as alone."""
+    call runs untimed for SETTLE_S (at least once), then `block` times timed, in a row.
+    onnxruntime's intra-op threads spin for more work after a run, so a session run after
+    another's shares the cores with them for 50-120 ms (a depthwise 5x5 Conv of 2.5 ms took
+    7-14 ms in that window): alternated run by run, PP-OCRv4's original took 70-89 ms
+    against 37-40 ms alone, which flattered the rewrite's ratio (1.3x against 1.7x);
+    OpenVINO's sessions ran alternated as alone."""
     if block < 1:
         raise ValueError(f"block must be at least 1, got {block}")
     times: dict[str, list[float]] = {k: [] for k in calls}
     for _ in range(runs):
         for k, call in calls.items():
-            if block > 1:
-                call()  # untimed: the previous call's spinning threads
+            if block > 1:  # untimed: the previous call's spinning threads
+                t0 = time.perf_counter()
+                call()
+                while time.perf_counter() - t0 < SETTLE_S:
+                    call()
             for _ in range(block):
                 t0 = time.perf_counter()
                 call()
