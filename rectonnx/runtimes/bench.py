@@ -370,6 +370,28 @@ def memory_child() -> None:
     print(json.dumps([round(v / 1024, 1) for v in (peak, opened - before, peak - before)]))
 
 
+def timed_block(call: Callable[[], object], n: int, settle: float = SETTLE_S,
+                settled: Callable[[], None] | None = None,
+                timed: Callable[[int], None] | None = None) -> list[float]:
+    """The seconds of `n` runs of `call` in a row, after `settle` seconds of untimed runs
+    (at least one): the other session's spinning threads (module docstring). `settled` is
+    called after the untimed runs, `timed(j)` after the j-th timed one (progress)."""
+    t0 = time.perf_counter()
+    call()
+    while time.perf_counter() - t0 < settle:
+        call()
+    if settled:
+        settled()
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        call()
+        out.append(time.perf_counter() - t0)
+        if timed:
+            timed(len(out))
+    return out
+
+
 def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxruntime",
           threads: int | None = None, runs: int = 10, warmup: int = 2,
           input_size: tuple[int, int] | None = None, seed: int = 0, memory: bool = True,
@@ -424,16 +446,11 @@ def bench(original: str | Path, rewritten: str | Path, *, runtime: str = "onnxru
     for k, n in enumerate(blocks):
         for i in ((0, 1) if k % 2 == 0 else (1, 0)):
             what = ("original", "rewritten")[i]
-            t0 = time.perf_counter()  # untimed: the other model's spinning threads
-            _run(sessions[i], feeds, paths[i], runtime)
-            while time.perf_counter() - t0 < SETTLE_S:
-                _run(sessions[i], feeds, paths[i], runtime)
-            step(f"block {k + 1}/{len(blocks)}, {what}, untimed runs")
-            for _ in range(n):
-                t0 = time.perf_counter()
-                _run(sessions[i], feeds, paths[i], runtime)
-                times[i].append(time.perf_counter() - t0)
-                step(f"run {len(times[i])}/{runs}, {what}")
+            times[i] += timed_block(
+                lambda s=sessions[i], p=paths[i]: _run(s, feeds, p, runtime), n,
+                settled=lambda k=k, what=what: step(
+                    f"block {k + 1}/{len(blocks)}, {what}, untimed runs"),
+                timed=lambda j, what=what, i=i: step(f"run {len(times[i]) + j}/{runs}, {what}"))
     del sessions
     result = [_stats(t, p, mb) for t, p, mb in zip(times, paths, sizes, strict=True)]
     if profile:

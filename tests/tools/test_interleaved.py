@@ -1,7 +1,7 @@
 """The benchmarks' timing loop (tools.support.common.interleaved): every round runs each call
-in turn; with a block, each call untimed for SETTLE_S, then `block` times timed in a row, so a
-session is never timed within SETTLE_S of another session's run (onnxruntime's threads
-spin)."""
+in turn; with a block, each call untimed for `settle` seconds, then `block` times timed in a
+row, so a session is never timed within that time of another session's run (onnxruntime's
+threads spin)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import time
 
 import pytest
 
-from tools.support import common
 from tools.support.common import interleaved
 
 
@@ -20,19 +19,18 @@ def test_run_by_run_times_every_call_in_order():
     assert {k: len(v) for k, v in times.items()} == {"a": 3, "b": 3}
 
 
-def test_blocks_run_each_call_in_a_row_after_an_untimed_run(monkeypatch):
-    monkeypatch.setattr(common, "SETTLE_S", 0.0)  # one untimed run
+def test_blocks_run_each_call_in_a_row_after_an_untimed_run():
     seen = []
     times = interleaved({"a": lambda: seen.append("a"), "b": lambda: seen.append("b")}, 2,
-                        block=3)
+                        block=3, settle=0.0)  # one untimed run
     assert seen == (["a"] * 4 + ["b"] * 4) * 2  # one untimed, three timed, per round
     assert {k: len(v) for k, v in times.items()} == {"a": 6, "b": 6}
 
 
-def test_the_untimed_runs_last_the_settling_time(monkeypatch):
-    monkeypatch.setattr(common, "SETTLE_S", 0.05)
+def test_the_untimed_runs_last_the_settling_time():
     seen = []
-    times = interleaved({"a": lambda: (seen.append("a"), time.sleep(0.01))}, 1, block=2)
+    times = interleaved({"a": lambda: (seen.append("a"), time.sleep(0.01))}, 1, block=2,
+                        settle=0.05)
     assert len(times["a"]) == 2 and len(seen) >= 5 + 2  # 0.05 s of 0.01 s runs, then 2
 
 

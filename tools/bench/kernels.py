@@ -51,10 +51,10 @@ from rectonnx.graph import emit, emit_kernels
 from rectonnx.graph.nodes import window
 from rectonnx.paths import check_input_file
 from rectonnx.runtimes import open_session
-from rectonnx.runtimes.bench import cpu_info, cpu_line
+from rectonnx.runtimes.bench import cpu_info, cpu_line, timed_block
 from rectonnx.runtimes.kernels import onnxruntime_library
 from rectonnx.settings import Settings
-from tools.support.common import SETTLE_S, WOODSCAPE
+from tools.support.common import WOODSCAPE
 from tools.support.costs import print_fit
 
 LAYERS = {  # name: C, O, kernel, stride, group, input H, W
@@ -161,8 +161,8 @@ def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warm
     """(form, median ms, x Conv, max diff / scale against DeformConv) of one layer
     (C, O, k, stride, group, dilation, H, W) in each form of `names` ("Conv" and
     "DeformConv" among them), timed interleaved, the order turning every round (`block`
-    > 1: each form's runs `block` in a row after SETTLE_S of untimed ones, as
-    tools.support.common.interleaved says why)."""
+    > 1: each form's runs `block` in a row after untimed ones,
+    rectonnx.runtimes.bench.timed_block, as tools.support.common.interleaved says why)."""
     c, o, k, s, g, d, h, w = layer
     proto = conv_model(c, o, k, s, g, h, w, d=d)
     cam = camera.resized(w, h)
@@ -177,12 +177,9 @@ def time_forms(layer: tuple, camera, runtime: str, threads: int, runs: int, warm
     order = list(names)
     for r in range(runs):
         for f in (order if r % 2 == 0 else order[::-1]):
-            if block > 1:  # untimed: the previous form's spinning threads
-                t0 = time.perf_counter()
-                sessions[f].run({"x": x})
-                while time.perf_counter() - t0 < SETTLE_S:
-                    sessions[f].run({"x": x})
-            for _ in range(block):
+            if block > 1:
+                times[f] += timed_block(lambda f=f: sessions[f].run({"x": x}), block)
+            else:
                 t0 = time.perf_counter()
                 sessions[f].run({"x": x})
                 times[f].append(time.perf_counter() - t0)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from rectonnx.runtimes.bench import SETTLE_S, timed_block
+
 ROOT = Path(__file__).resolve().parents[2]  # the repository
 CALIB = ROOT.parent / "shared" / "calib"  # real calibrations (their PROVENANCE.md is there)
 WOODSCAPE = CALIB / "woodscape" / "front_FV.json"
@@ -95,31 +97,26 @@ def relative_error(actual: np.ndarray, expected: np.ndarray) -> float:
     return float(np.abs(actual - expected).max() / np.abs(expected).max())
 
 
-SETTLE_S = 0.25  # untimed runs before a block (interleaved): onnxruntime's spin window
-
-
 def interleaved(calls: Mapping[str, Callable[[], object]], runs: int,
-                block: int = 1) -> dict[str, list[float]]:
+                block: int = 1, settle: float = SETTLE_S) -> dict[str, list[float]]:
     """The seconds of each call over `runs` rounds, the calls one after the other in each
     round (in the mapping's order), so that a change in the machine's load falls on all of
     them. Every round is timed: warm the calls up first. `block` > 1: in each round every
-    call runs untimed for SETTLE_S (at least once), then `block` times timed, in a row.
-    onnxruntime's intra-op threads spin for more work after a run, so a session run after
-    another's shares the cores with them for 50-120 ms (a depthwise 5x5 Conv of 2.5 ms took
-    7-14 ms in that window): alternated run by run, PP-OCRv4's original took 70-89 ms
-    against 37-40 ms alone, which flattered the rewrite's ratio (1.3x against 1.7x);
-    OpenVINO's sessions ran alternated as alone."""
+    call runs untimed for `settle` seconds (at least once), then `block` times timed, in a
+    row (rectonnx.runtimes.bench.timed_block, as `rectonnx bench` times). onnxruntime's
+    intra-op threads spin for more work after a run, so a session run after another's
+    shares the cores with them for 50-120 ms (a depthwise 5x5 Conv of 2.5 ms took 7-14 ms
+    in that window): alternated run by run, PP-OCRv4's original took 70-89 ms against 37-40
+    ms alone, which flattered the rewrite's ratio (1.3x against 1.7x); OpenVINO's sessions
+    ran alternated as alone."""
     if block < 1:
         raise ValueError(f"block must be at least 1, got {block}")
     times: dict[str, list[float]] = {k: [] for k in calls}
     for _ in range(runs):
         for k, call in calls.items():
-            if block > 1:  # untimed: the previous call's spinning threads
-                t0 = time.perf_counter()
-                call()
-                while time.perf_counter() - t0 < SETTLE_S:
-                    call()
-            for _ in range(block):
+            if block > 1:
+                times[k] += timed_block(call, block, settle)
+            else:
                 t0 = time.perf_counter()
                 call()
                 times[k].append(time.perf_counter() - t0)
