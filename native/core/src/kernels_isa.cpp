@@ -336,7 +336,8 @@ void rect_conv(const ConvArgs& a) {
   const int64_t ps = K * C;  // a pixel's samples' stride in s
 
   // one group: a flat product over k = t * C + ci for up to 6 pixels at a time (2 where
-  // their samples would crowd the cache); few channels: their samples from 4-float pixels
+  // their samples would crowd the cache: geometry/forms.py's FUSED_MAX_SAMPLES offers
+  // RectConv within this count only); few channels: their samples from 4-float pixels
   const bool flat = g.win.group == 1 && !depthwise;
   const bool few = flat && C <= 4 && G == 1;
   const int64_t npb = !flat ? 2 : ps <= 1024 ? 6 : 2;
@@ -359,6 +360,14 @@ void rect_conv(const ConvArgs& a) {
     const float* xn = xs + b * H * W * px;
     std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
     std::vector<float> s(depthwise ? 0 : size_t(npb * ps + 4));  // npb pixels' samples
+    // every offset group's samples of output pixel pi (channels-last rows) into dst
+    auto samples = [&](int64_t pi, float* dst) {
+      for (int64_t gi = 0; gi < G; ++gi) {
+        const size_t e = plan.entry(cam, gi) + size_t(pi * K);
+        sample_pixel(xn, C, plan.base.data() + e, plan.weight.data() + 4 * e, K, sx, sy,
+                     gi * cpg, (gi + 1) * cpg, dst);
+      }
+    };
     if (depthwise) {
       // channel chunks outside, pixels inside: a chunk's input rows stay in cache while the
       // block's pixels walk over them
@@ -393,11 +402,7 @@ void rect_conv(const ConvArgs& a) {
             sample_pixel4(xn, C, plan.base.data() + e, plan.weight.data() + 4 * e, K, sx4,
                           sy4, s.data() + q * ps);
           else
-            for (int64_t gi = 0; gi < G; ++gi) {
-              const size_t eg = plan.entry(cam, gi) + size_t((p0 + p + q) * K);
-              sample_pixel(xn, C, plan.base.data() + eg, plan.weight.data() + 4 * eg, K, sx,
-                           sy, gi * cpg, (gi + 1) * cpg, s.data() + q * ps);
-            }
+            samples(p0 + p + q, s.data() + q * ps);
         }
         float* out = tile.get() + p * O;
         switch (np) {
@@ -415,12 +420,7 @@ void rect_conv(const ConvArgs& a) {
       // ([group][t][ci][o]), each weight vector loaded once for both pixels
       for (int64_t p = 0; p < pn; p += 2) {
         const int np = pn - p >= 2 ? 2 : 1;
-        for (int q = 0; q < np; ++q)
-          for (int64_t gi = 0; gi < G; ++gi) {
-            const size_t e = plan.entry(cam, gi) + size_t((p0 + p + q) * K);
-            sample_pixel(xn, C, plan.base.data() + e, plan.weight.data() + 4 * e, K, sx, sy,
-                         gi * cpg, (gi + 1) * cpg, s.data() + q * ps);
-          }
+        for (int q = 0; q < np; ++q) samples(p0 + p + q, s.data() + q * ps);
         float* out = tile.get() + p * O;
         for (int64_t gr = 0; gr < g.win.group; ++gr) {
           const float* wg = a.wt + gr * K * cg * og;
