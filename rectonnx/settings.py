@@ -32,6 +32,8 @@ from .geometry.forms import (
     COST_MODEL_RUNTIMES,
     COST_MODELS,
     DEFAULT_COST_MODEL,
+    DEFAULT_FUSED_MAX_SAMPLES,
+    DEFAULT_FUSED_MAX_WEIGHT_BYTES,
     DEFAULT_MIXED_MAX_BYTES,
     DEFAULT_MIXED_MAX_RATIO,
     DEFAULT_TILED_MARGIN,
@@ -40,6 +42,7 @@ from .geometry.forms import (
     KERNEL_RUNTIMES,
     FormRule,
 )
+from .geometry.im2col import DEFAULT_MAX_COLUMN_BYTES, DEFAULT_MAX_TABLE_BYTES
 from .geometry.kernels import (
     DEFAULT_INTERP_TOLERANCE,
     DEFAULT_MAX_FIELD_BYTES,
@@ -238,6 +241,12 @@ class Settings:
     max_tiled_bytes: int = DEFAULT_MAX_TILED_BYTES  # a tiled layer's kernels
     cost_model: str = DEFAULT_COST_MODEL  # form auto's timings (geometry/forms.py)
     tiled_margin: float = DEFAULT_TILED_MARGIN  # auto: tiled only when this much faster
+    max_table_bytes: int = DEFAULT_MAX_TABLE_BYTES  # the im2col form's tables, a layer
+    max_column_bytes: int = DEFAULT_MAX_COLUMN_BYTES  # and its columns per image
+    # --kernels: RectConv for one-group layers within C * T samples a pixel and O * C * T
+    # float32 weights (beyond, the kernel's time is not what the cost model prices)
+    fused_max_samples: int = DEFAULT_FUSED_MAX_SAMPLES
+    fused_max_weight_bytes: int = DEFAULT_FUSED_MAX_WEIGHT_BYTES
     # the native kernels' ops (ai.rectonnx, native/) where the cost model predicts they pay,
     # standard ops elsewhere; target onnxruntime or openvino, form exact
     kernels: bool = False
@@ -295,10 +304,15 @@ class Settings:
         if not (_number(self.interp_tolerance) and self.interp_tolerance >= 0):
             raise RectonnxError(f"interp_tolerance must be a number >= 0 (input-feature "
                                 f"pixels), got {self.interp_tolerance!r}")
-        for name in ("max_field_bytes", "max_tiled_bytes"):
+        for name in ("max_field_bytes", "max_tiled_bytes", "max_table_bytes",
+                     "max_column_bytes"):
             v = getattr(self, name)
             if not (_integer(v) and v > 0):
                 raise RectonnxError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("fused_max_samples", "fused_max_weight_bytes"):  # 0: never one-group
+            v = getattr(self, name)
+            if not (_integer(v) and v >= 0):
+                raise RectonnxError(f"{name} must be an integer >= 0, got {v!r}")
         if not (_number(self.tiled_margin) and self.tiled_margin > 0):
             raise RectonnxError(f"tiled_margin must be a positive number, got "
                                 f"{self.tiled_margin!r}")
@@ -413,7 +427,9 @@ class Settings:
         """What chooses a rectified Conv's form (geometry.forms.choose_form)."""
         return FormRule(self.form, self.tile_tolerance, self.mixed_max_ratio,
                         self.mixed_max_bytes, self.max_tiled_bytes, self.cost_model,
-                        self.tiled_margin, self.kernels)
+                        self.tiled_margin, self.kernels, self.fused_max_samples,
+                        self.fused_max_weight_bytes, self.max_table_bytes,
+                        self.max_column_bytes)
 
     def selected(self, *names: str) -> bool:
         """--include / --exclude: a layer is selected when `include` is found (re.search) in

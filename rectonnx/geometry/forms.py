@@ -11,10 +11,10 @@ and where the tiled kernels' size bound keeps a layer's tiles from meeting it, t
 the exact im2col form instead; never a tiled layer past the tolerance), or "auto": per layer
 the form the cost model below predicts fastest (tiled by a margin, the `tiled_margin`
 setting), tiled only where its plan meets the tolerance. A layer whose im2col form would
-pass its bounds (im2col.MAX_TABLE_BYTES, MAX_COLUMN_BYTES) where the tiled form cannot meet
-the tolerance is refused by name: no DeformConv-free form holds the tolerance there. With
-`kernels` (form exact only) each layer takes the exact form the cost model predicts fastest
-of DeformConv, mix+sample (where its structure allows: group 1, stride 1, within
+pass its bounds (the `max_table_bytes`, `max_column_bytes` settings) where the tiled form
+cannot meet the tolerance is refused by name: no DeformConv-free form holds the tolerance
+there. With `kernels` (form exact only) each layer takes the exact form the cost model
+predicts fastest of DeformConv, mix+sample (where its structure allows: group 1, stride 1, within
 `mixed_max_bytes`; the ratio rule is for the standard rewrite, which has no cost model),
 RectConv and RectSample+Conv, in the cost model of the runtime the model is for
 (KERNEL_COST_MODELS).
@@ -61,7 +61,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import RectonnxError
-from .im2col import MAX_COLUMN_BYTES, MAX_TABLE_BYTES, column_bytes, table_bytes
+from .im2col import (
+    DEFAULT_MAX_COLUMN_BYTES,
+    DEFAULT_MAX_TABLE_BYTES,
+    column_bytes,
+    table_bytes,
+)
 from .tiles import (
     DEFAULT_MAX_TILED_BYTES,
     DEFAULT_TILE_TOLERANCE,
@@ -172,12 +177,13 @@ KERNEL_COST_MODELS: dict[str, str] = {"onnxruntime": "onnxruntime-epyc-avx2-2026
 # margin auto at 0.5-1 px made LR-ASPP (483x640) 3.65-3.69x its original against 3.27x exact
 # (python -m tools.bench.models, one run)
 DEFAULT_TILED_MARGIN = 2.5
-# RectConv for one-group layers: where the kernel's loop (native/core/src/kernels_isa.cpp,
+# RectConv for one-group layers (the defaults of the settings fused_max_samples and
+# fused_max_weight_bytes): where the kernel's loop (native/core/src/kernels_isa.cpp,
 # rect_conv's flat path) takes 6 pixels at a time (their C * T samples within this count)
 # and the weights (O * C * T float32) stay in a core's cache; beyond, its time is not
 # linear in the work the tables price (a 2048 -> 512 3x3: 7.7x the sampled form)
-FUSED_MAX_SAMPLES = 1024
-FUSED_MAX_WEIGHT_BYTES = 256 * 2 ** 10
+DEFAULT_FUSED_MAX_SAMPLES = 1024
+DEFAULT_FUSED_MAX_WEIGHT_BYTES = 256 * 2 ** 10
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,10 @@ class FormRule:
     cost_model: str = DEFAULT_COST_MODEL
     tiled_margin: float = DEFAULT_TILED_MARGIN
     kernels: bool = False  # the native kernels' forms are candidates too (form exact)
+    fused_max_samples: int = DEFAULT_FUSED_MAX_SAMPLES  # one-group RectConv: C * T
+    fused_max_weight_bytes: int = DEFAULT_FUSED_MAX_WEIGHT_BYTES  # and O * C * T float32
+    max_table_bytes: int = DEFAULT_MAX_TABLE_BYTES  # the im2col form's folded tables
+    max_column_bytes: int = DEFAULT_MAX_COLUMN_BYTES  # and its columns per image
 
     @property
     def costs(self) -> dict:
@@ -298,11 +308,12 @@ def _im2col(shape: LayerShape, plan: TilePlan, rule: FormRule, name: str) -> For
            "the 99th percentile)")
     table = table_bytes(shape.kernel, shape.out_size)
     cols = column_bytes(shape.channels, shape.kernel, shape.out_size)
-    if table > MAX_TABLE_BYTES or cols > MAX_COLUMN_BYTES:
+    if table > rule.max_table_bytes or cols > rule.max_column_bytes:
         what = (f"{table / 2**20:.0f} MiB of tables when a runtime loads it (bound "
-                f"{MAX_TABLE_BYTES >> 20} MiB)" if table > MAX_TABLE_BYTES else
-                f"columns of {cols / 2**20:.0f} MiB per image (bound {MAX_COLUMN_BYTES >> 20} "
-                "MiB)")
+                f"{rule.max_table_bytes / 2**20:g} MiB, the max_table_bytes setting)"
+                if table > rule.max_table_bytes else
+                f"columns of {cols / 2**20:.0f} MiB per image (bound "
+                f"{rule.max_column_bytes / 2**20:g} MiB, the max_column_bytes setting)")
         raise RectonnxError(
             f"Conv '{name}': {why}, and its exact DeformConv-free form (im2col) would need "
             f"{what}; give --tile-tolerance {plan.p99_deviation:.3g} or more to accept that "
@@ -351,21 +362,24 @@ def choose_form(rule: FormRule, shape: LayerShape, dense_offsets, cache: dict | 
                              f"{costs['tiled']:.2f} ms", None, costs)
 
 
-def kernel_candidates(shape: LayerShape, max_mixed_bytes: int | None = None
+def kernel_candidates(shape: LayerShape, max_mixed_bytes: int | None = None,
+                      fused_max_samples: int = DEFAULT_FUSED_MAX_SAMPLES,
+                      fused_max_weight_bytes: int = DEFAULT_FUSED_MAX_WEIGHT_BYTES
                       ) -> tuple[str, ...]:
     """The kernels' forms a layer may take: RectSample+Conv always; RectConv for depthwise
     layers (one input channel per group) and for one-group layers within the fused bounds
-    (FUSED_MAX_SAMPLES, FUSED_MAX_WEIGHT_BYTES: stems and narrow dense layers), not for
-    grouped layers (a scalar loop below 8 outputs per group) nor wide dense ones (the
-    weights out of cache: a 2048 -> 512 3x3 7.7x the sampled form), whose time the tables'
-    features do not model (docs/kernels.md); mix+RectSum for group 1 with the mixed tensor
+    (the settings of these names: C * T samples a pixel within `fused_max_samples`, the
+    O * C * T float32 weights within `fused_max_weight_bytes`: stems and narrow dense
+    layers), not for grouped layers (a scalar loop below 8 outputs per group) nor wide dense
+    ones (the weights out of cache: a 2048 -> 512 3x3 7.7x the sampled form), whose time the
+    tables' features do not model (docs/kernels.md); mix+RectSum for group 1 with the mixed tensor
     (T * O * H * W float32) within `max_mixed_bytes` (the `mixed_max_bytes` setting; None:
     no bound)."""
     out = ["RectSample+Conv"]
     t = shape.kernel[0] * shape.kernel[1]
     if shape.channels == shape.groups or (
-            shape.groups == 1 and shape.channels * t <= FUSED_MAX_SAMPLES
-            and 4 * shape.outputs * shape.channels * t <= FUSED_MAX_WEIGHT_BYTES):
+            shape.groups == 1 and shape.channels * t <= fused_max_samples
+            and 4 * shape.outputs * shape.channels * t <= fused_max_weight_bytes):
         out.insert(0, "RectConv")
     mixed = 4 * t * shape.outputs * shape.in_size[0] * shape.in_size[1]
     if shape.groups == 1 and shape.channels > 1 and (max_mixed_bytes is None
@@ -382,7 +396,9 @@ def _kernel_choice(rule: FormRule, shape: LayerShape) -> FormChoice:
     standard = ("DeformConv",) + (("mix+sample",) if mix_applies(
         shape, float("inf"), rule.mixed_max_bytes) else ())
     costs = {f: predict(f, shape, costs=rule.costs)
-             for f in (*standard, *kernel_candidates(shape, rule.mixed_max_bytes))
+             for f in (*standard, *kernel_candidates(shape, rule.mixed_max_bytes,
+                                                       rule.fused_max_samples,
+                                                       rule.fused_max_weight_bytes))
              if (f in rule.costs if f in standard else priced(f, shape, rule.costs))}
     best = min(costs, key=lambda f: (costs[f], f not in standard))  # a tie: standard ops
     others = ", ".join(f"{f} {costs[f]:.2f}" for f in costs if f != best)

@@ -17,8 +17,8 @@ into constants when it loads the model (onnxruntime at session creation), and th
 stays the size of the DeformConv model's (the tables stored, the glyph model's widest layer
 at 1280x966 alone took 85 MiB). The folded tables (four int64 indices and four float32
 weights per tap and output pixel, `table_bytes`) and the columns (C x T values per output
-pixel at run time, `column_bytes`) are bounded (`MAX_TABLE_BYTES`, `MAX_COLUMN_BYTES`): a
-layer past them is refused by name rather than written (forms.py).
+pixel at run time, `column_bytes`) are bounded (the `max_table_bytes` and `max_column_bytes`
+settings): a layer past them is refused by name rather than written (forms.py).
 
 Bilinear reads as ONNX DeformConv and torchvision have them: each of the four neighbours
 counts only where it lies inside the input, the others read zero (their index is the zero
@@ -31,10 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# the tables a runtime folds from the graph for one layer, and the layer's columns (C x T x P
-# float32, batch 1) at run time
-MAX_TABLE_BYTES = 256 << 20
-MAX_COLUMN_BYTES = 512 << 20
+# the defaults of the settings max_table_bytes (the tables a runtime folds from the graph
+# for one layer) and max_column_bytes (the layer's columns, C x T x P float32, batch 1, at
+# run time)
+DEFAULT_MAX_TABLE_BYTES = 256 << 20
+DEFAULT_MAX_COLUMN_BYTES = 512 << 20
 # a read's place is clipped to [-CLIP, H - 1 + CLIP] before it is floored and made an
 # integer: every place outside [-1, H] reads zero anyway, and no offset overflows the cast
 CLIP = 2.0

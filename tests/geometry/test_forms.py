@@ -95,13 +95,30 @@ def _shape(c: int, o: int, k: int, group: int = 1, size=(120, 160)) -> forms.Lay
     (_shape(64, 64, 3), True),  # 576 samples, 144 KiB
     (_shape(96, 24, 3), True),
     (_shape(96, 96, 5, group=96), True),  # depthwise: no bound
-    (_shape(128, 128, 3), False),  # 1152 samples a pixel: past FUSED_MAX_SAMPLES
+    (_shape(128, 128, 3), False),  # 1152 samples a pixel: past fused_max_samples
     (_shape(64, 512, 3), False),  # 576 samples but 1.1 MiB of weights
     (_shape(128, 128, 3, group=32), False),  # grouped
 ])
 def test_rectconv_is_offered_to_depthwise_and_narrow_one_group_layers(shape, fused):
     assert ("RectConv" in forms.kernel_candidates(shape)) == fused
     assert "RectSample+Conv" in forms.kernel_candidates(shape)
+
+
+def test_the_fused_bounds_are_the_settings():
+    """The one-group bounds come from the settings (the defaults in the test above): a
+    bound below a stem's 147 samples or 37 KiB of weights takes RectConv from it (and from
+    the form rule's choice), never from a depthwise layer."""
+    stem, dw = _shape(3, 64, 7), _shape(96, 96, 5, group=96)
+    assert "RectConv" not in forms.kernel_candidates(stem, None, 146)
+    assert "RectConv" not in forms.kernel_candidates(stem, None, 1024, 4 * 64 * 147 - 1)
+    assert "RectConv" in forms.kernel_candidates(stem, None, 147, 4 * 64 * 147)
+    assert "RectConv" in forms.kernel_candidates(dw, None, 0, 0)
+    table = forms.KERNEL_COST_MODELS["onnxruntime"]
+    rule = forms.FormRule(cost_model=table, kernels=True)
+    assert forms.choose_form(rule, stem, None).formulation == "RectConv"
+    never = forms.FormRule(cost_model=table, kernels=True, fused_max_samples=0)
+    assert forms.choose_form(never, stem, None).formulation != "RectConv"
+    assert forms.choose_form(never, dw, None).formulation == "RectConv"
 
 
 def test_a_table_without_one_group_coefficients_never_fuses_those_layers():

@@ -241,16 +241,15 @@ def test_check_verifies_im2col_layers(wide, woodscape, tmp_path):
                for i in res.items)
 
 
-def test_a_layer_no_deform_conv_free_form_serves_is_refused_by_name(wide, woodscape,
-                                                                    monkeypatch):
-    """Where even the im2col form passes its bounds, the layer is refused by name with what
-    to do, not written past the tolerance."""
-    from rectonnx.geometry import forms
-
-    monkeypatch.setattr(forms, "MAX_COLUMN_BYTES", 1 << 10)
+@pytest.mark.parametrize("bound", ["max_column_bytes", "max_table_bytes"])
+def test_a_layer_no_deform_conv_free_form_serves_is_refused_by_name(wide, woodscape, bound):
+    """Where even the im2col form passes its bounds (settings), the layer is refused by name
+    with what to do and the bound's setting, not written past the tolerance."""
     with pytest.raises(RectonnxError, match=r"Conv '[^']+': tiles cannot meet the tile "
-                                            r"tolerance 0 px .* give --tile-tolerance"):
-        rewrite(wide, woodscape.resized(W, H), target="portable", tile_tolerance=0.0)
+                                            r"tolerance 0 px .*" + bound + r".* give "
+                                            r"--tile-tolerance"):
+        rewrite(wide, woodscape.resized(W, H), target="portable", tile_tolerance=0.0,
+                **{bound: 1 << 10})
 
 
 @pytest.mark.parametrize("knobs,needle", [

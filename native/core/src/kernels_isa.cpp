@@ -336,8 +336,8 @@ void rect_conv(const ConvArgs& a) {
   const int64_t ps = K * C;  // a pixel's samples' stride in s
 
   // one group: a flat product over k = t * C + ci for up to 6 pixels at a time (2 where
-  // their samples would crowd the cache: geometry/forms.py's FUSED_MAX_SAMPLES offers
-  // RectConv within this count only); few channels: their samples from 4-float pixels
+  // their samples would crowd the cache: the pass offers RectConv within this count only,
+  // by default, the fused_max_samples setting, geometry/forms.py); few channels: their samples from 4-float pixels
   const bool flat = g.win.group == 1 && !depthwise;
   const bool few = flat && C <= 4 && G == 1;
   const int64_t npb = !flat ? 2 : ps <= 1024 ? 6 : 2;
