@@ -250,6 +250,9 @@ class Settings:
     # the native kernels' ops (ai.rectonnx, native/) where the cost model predicts they pay,
     # standard ops elsewhere; target onnxruntime or openvino, form exact
     kernels: bool = False
+    # --kernels: the per-channel BatchNormalization / Mul / Add after a RectConv folded into
+    # its weight and bias (graph/fold.py), as a runtime folds them into its own Conv
+    fold_affine: bool = True
     fleet_margin: int = DEFAULT_FLEET_MARGIN  # a fleet model's fields this much finer
     # an input size of another aspect ratio than the (cropped) camera is a mistake unless
     # the image really is resized unevenly (cameras/coverage.check_input_size)
@@ -325,6 +328,8 @@ class Settings:
             raise RectonnxError(f"strict must be true or false, got {self.strict!r}")
         if not isinstance(self.kernels, bool):
             raise RectonnxError(f"kernels must be true or false, got {self.kernels!r}")
+        if not isinstance(self.fold_affine, bool):
+            raise RectonnxError(f"fold_affine must be true or false, got {self.fold_affine!r}")
         crop = self.crop
         if crop is not None:
             if not (isinstance(crop, list | tuple) and len(crop) == 4 and all(

@@ -7,7 +7,8 @@ passes (passes.py) over the model read once.
        aspect ratio, coverage; a rig's at one size)
     -> prepare (opset >= 19, the image input's size fixed, constants folded, shapes)
     -> PASSES: explicit pads, rig batch, trace, plan, orientation, lower Convs, lower the
-       other kinds, target, outcome, provenance, fleet inputs
+       other kinds, target, fold the per-channel ops after RectConvs (--kernels), outcome,
+       provenance, fleet inputs
 
 With `kernels` the Convs whose cost model says so take the native kernels' ops (domain
 ai.rectonnx, graph/emit_kernels.py) for the target's runtime, the rest standard ops.
