@@ -251,8 +251,9 @@ class Settings:
     # standard ops elsewhere; target onnxruntime or openvino, form exact
     kernels: bool = False
     # --kernels: the per-channel BatchNormalization / Mul / Add after a RectConv folded into
-    # its weight and bias (graph/fold.py), as a runtime folds them into its own Conv
-    fold_affine: bool = True
+    # its weight and bias and the activation after them into its loop (graph/fold.py), as a
+    # runtime folds and fuses them into its own Conv
+    fold_epilogue: bool = True
     fleet_margin: int = DEFAULT_FLEET_MARGIN  # a fleet model's fields this much finer
     # an input size of another aspect ratio than the (cropped) camera is a mistake unless
     # the image really is resized unevenly (cameras/coverage.check_input_size)
@@ -328,8 +329,9 @@ class Settings:
             raise RectonnxError(f"strict must be true or false, got {self.strict!r}")
         if not isinstance(self.kernels, bool):
             raise RectonnxError(f"kernels must be true or false, got {self.kernels!r}")
-        if not isinstance(self.fold_affine, bool):
-            raise RectonnxError(f"fold_affine must be true or false, got {self.fold_affine!r}")
+        if not isinstance(self.fold_epilogue, bool):
+            raise RectonnxError(f"fold_epilogue must be true or false, got "
+                                f"{self.fold_epilogue!r}")
         crop = self.crop
         if crop is not None:
             if not (isinstance(crop, list | tuple) and len(crop) == 4 and all(

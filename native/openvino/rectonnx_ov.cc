@@ -43,6 +43,8 @@ class TbbParallel final : public rectonnx::Parallel {
 struct Attributes {
   std::vector<int64_t> kernel_shape, strides, pads, dilations;
   int64_t group = 1, offset_group = 1, upsample_offsets = 0, channels_last = 0;
+  std::string activation;  // RectConv's (the others refuse one): rectonnx::Activation
+  std::vector<float> activation_params;
 
   void visit(ov::AttributeVisitor& v) {
     v.on_attribute("kernel_shape", kernel_shape);
@@ -53,13 +55,18 @@ struct Attributes {
     v.on_attribute("offset_group", offset_group);
     v.on_attribute("upsample_offsets", upsample_offsets);
     v.on_attribute("channels_last", channels_last);
+    v.on_attribute("activation", activation);
+    v.on_attribute("activation_params", activation_params);
   }
   // The window; kernel_shape from the weight where the node does not give it.
   rectonnx::Window window(const std::vector<int64_t>& wshape) const {
     std::vector<int64_t> ks = kernel_shape;
     if (ks.empty() && wshape.size() == 4) ks = {wshape[2], wshape[3]};
-    return rectonnx::Window::from_lists(ks, strides, pads, dilations, group, offset_group,
-                                        upsample_offsets, channels_last);
+    rectonnx::Window w = rectonnx::Window::from_lists(ks, strides, pads, dilations, group,
+                                                      offset_group, upsample_offsets,
+                                                      channels_last);
+    w.set_activation(activation, activation_params);
+    return w;
   }
 };
 
@@ -386,6 +393,18 @@ Attributes read(const ov::frontend::NodeContext& ctx) {
   a.offset_group = ctx.get_attribute<int64_t>("offset_group", 1);
   a.upsample_offsets = ctx.get_attribute<int64_t>("upsample_offsets", 0);
   a.channels_last = ctx.get_attribute<int64_t>("channels_last", 0);
+  a.activation = ctx.get_attribute<std::string>("activation", "");
+  // the ONNX frontend keeps a float list as double or float, by its version
+  if (ctx.has_attribute("activation_params")) {
+    const ov::Any v = ctx.get_attribute_as_any("activation_params");
+    if (v.is<std::vector<double>>()) {
+      for (double d : v.as<std::vector<double>>()) a.activation_params.push_back(float(d));
+    } else if (v.is<std::vector<float>>()) {
+      a.activation_params = v.as<std::vector<float>>();
+    } else {
+      throw rectonnx::KernelError("attribute 'activation_params' must be floats");
+    }
+  }
   return a;
 }
 

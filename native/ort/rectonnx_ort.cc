@@ -63,6 +63,25 @@ bool get_ints(const OrtKernelInfo* info, const char* name, std::vector<int64_t>*
   return true;
 }
 
+bool get_floats(const OrtKernelInfo* info, const char* name, std::vector<float>* out) {
+  size_t n = 0;
+  if (absent(g_api->KernelInfoGetAttributeArray_float(info, name, nullptr, &n), name, "floats"))
+    return false;
+  out->assign(n, 0.0f);
+  if (n) check(g_api->KernelInfoGetAttributeArray_float(info, name, out->data(), &n));
+  return true;
+}
+
+std::string get_string(const OrtKernelInfo* info, const char* name) {
+  size_t n = 0;
+  if (absent(g_api->KernelInfoGetAttribute_string(info, name, nullptr, &n), name, "a string"))
+    return "";
+  std::string s(n, '\0');
+  if (n) check(g_api->KernelInfoGetAttribute_string(info, name, &s[0], &n));
+  while (!s.empty() && s.back() == '\0') s.pop_back();  // the size counts the terminator
+  return s;
+}
+
 int64_t get_int(const OrtKernelInfo* info, const char* name, int64_t dflt) {
   int64_t v = 0;
   if (absent(g_api->KernelInfoGetAttribute_int64(info, name, &v), name, "an int")) return dflt;
@@ -193,7 +212,11 @@ rectonnx::Window read_window(const OrtKernelInfo* info, Kind kind, bool* kernel_
   if (!*kernel_given) ks = {1, 1};  // replaced by the weight's once it is known
   if ((kind == Kind::kSample || kind == Kind::kSum) && group != 1)
     throw rectonnx::KernelError(std::string(op) + " has no group, got " + std::to_string(group));
-  return rectonnx::Window::from_lists(ks, st, pads, dil, group, og, up, cl);
+  rectonnx::Window w = rectonnx::Window::from_lists(ks, st, pads, dil, group, og, up, cl);
+  std::vector<float> params;
+  get_floats(info, "activation_params", &params);
+  w.set_activation(get_string(info, "activation"), params);  // RectConv's: the others refuse one
+  return w;
 }
 
 // The kernel's window with the weight's kernel size where kernel_shape is not given.

@@ -89,10 +89,12 @@ double sampled(const Window& win, const float* xb, int64_t C, int64_t H, int64_t
   return bilinear(xb + c * H * W, H, W, py, px);
 }
 
+// got within 1e-5 of the scale of `want` (or of `scale_of`: an activation's input, whose
+// error its output carries at a smaller scale)
 void expect_close(const std::string& what, const std::vector<float>& got,
-                  const std::vector<double>& want) {
+                  const std::vector<double>& want, const std::vector<double>* scale_of = nullptr) {
   double scale = 1e-12, err = 0;
-  for (double v : want) scale = std::max(scale, std::fabs(v));
+  for (double v : scale_of ? *scale_of : want) scale = std::max(scale, std::fabs(v));
   for (size_t i = 0; i < want.size(); ++i) err = std::max(err, std::fabs(got[i] - want[i]));
   if (!(err <= 1e-5 * scale)) {
     std::printf("FAIL %s: max error %.3g of scale %.3g\n", what.c_str(), err, scale);
@@ -180,6 +182,36 @@ void run_case(const Case& k, uint64_t seed) {
       expect_close("RectSample " + tag, s, cols);
       ++cases;
     }
+  }
+  // an activation after the convolution, one per case in turn, against ONNX's definition
+  struct Act {
+    const char* name;
+    std::vector<float> params;
+  };
+  const Act acts[] = {{"Relu", {}}, {"LeakyRelu", {0.1f}}, {"Clip", {-0.5f, 0.75f}},
+                      {"HardSigmoid", {0.3f, 0.4f}}, {"HardSwish", {}}};
+  const Act& act = acts[seed % 5];
+  Window awin = win;
+  awin.set_activation(act.name, act.params);
+  std::vector<double> activated(conv);
+  const float a0 = act.params.empty() ? 0.0f : act.params[0];
+  const float a1 = act.params.size() < 2 ? 0.0f : act.params[1];
+  for (double& v : activated) {
+    const std::string n = act.name;
+    if (n == "Relu") v = std::max(v, 0.0);
+    if (n == "LeakyRelu") v = v < 0 ? a0 * v : v;
+    if (n == "Clip") v = std::min(std::max(v, double(a0)), double(a1));
+    if (n == "HardSigmoid") v = std::min(std::max(a0 * v + a1, 0.0), 1.0);
+    if (n == "HardSwish") v = v * std::min(std::max(v / 6 + 0.5, 0.0), 1.0);
+  }
+  rectonnx::RectConv ra(awin, k.C, k.H, k.W, tw, bias.data(), to);
+  for (rectonnx::Isa isa : isas) {
+    if (isa == rectonnx::Isa::kAvx2 && !rectonnx::use_avx2()) continue;
+    std::vector<float> y(size_t(k.batch * k.O * P), NAN);
+    ra.run(x.data(), k.batch, y.data(), threads, isa);
+    expect_close(std::string("RectConv + ") + act.name + " " + name +
+                     (isa == rectonnx::Isa::kAvx2 ? " avx2" : " generic"),
+                 y, activated, &conv);
   }
   if (k.og != 1 || k.C % K != 0) return;
   // RectSum: channel t * O' + o sampled at tap t, summed over the taps, plus the bias
@@ -393,6 +425,22 @@ void refusals_all() {
     g.run(x.data(), 1, 0, y.data(), rectonnx::Serial());
   });
   refuse("an input of other channels", [&] { rectonnx::check_input({1, 4, 8, 8}, 8, "X"); });
+  auto act = [&](const char* name, std::vector<float> params) {
+    Window w = win(k3, one, p1, one, 1, 1, 0);
+    w.set_activation(name, params);
+  };
+  refuse("an unknown activation", [&] { act("Gelu", {}); });
+  refuse("Relu with a parameter", [&] { act("Relu", {1.0f}); });
+  refuse("Clip with one bound", [&] { act("Clip", {0.0f}); });
+  refuse("Clip's min above its max", [&] { act("Clip", {1.0f, -1.0f}); });
+  refuse("a NaN parameter", [&] { act("LeakyRelu", {NAN}); });
+  refuse("an infinite parameter", [&] { act("HardSigmoid", {INFINITY, 0.5f}); });
+  refuse("an activation on RectSample", [&] {
+    Window w = win(k3, one, p1, one, 1, 1, 0);
+    w.set_activation("Relu", {});
+    TensorView off;
+    rectonnx::RectSample(w, 4, 8, 8, off);
+  });
 }
 
 }  // namespace

@@ -15,9 +15,9 @@ what the rewrite returns: the report, warnings included.
     LowerOps      then the other kinds: their forms contain a 1x1 Conv, which the Conv
                   lowering must not see
     Target        the forms a runtime needs that onnxruntime does not (graph/targets.py)
-    FoldAffine    --kernels: a per-channel BatchNormalization / Mul / Add after a RectConv
-                  folded into its weight and bias, as a runtime folds them into a Conv
-                  (graph/fold.py)
+    FoldEpilogue  --kernels: the per-channel BatchNormalization / Mul / Add after a RectConv
+                  folded into its weight and bias, the activation after them into its
+                  loop, as a runtime does for its own Conv (graph/fold.py)
     Outcome       a rewrite that rectifies nothing is refused, and with `strict` one that
                   keeps a k>1 Conv regular for a reason other than the selection
     Provenance    the settings and the calibration's hash in the metadata (provenance.py)
@@ -38,7 +38,7 @@ import onnx_ir.passes.common
 from ..cameras import Camera
 from ..errors import RectonnxError
 from ..geometry.maps import WARN_MISALIGNMENT, Alignment
-from ..graph.fold import fold_channel_affine
+from ..graph.fold import fold_rect_conv_epilogues
 from ..graph.prepare import (
     Prepared,
     Source,
@@ -318,23 +318,25 @@ class Target(Pass):
                          f"{_plural(len(masks), '-inf constant')} made finite")
 
 
-class FoldAffine(Pass):
-    name = "fold-affine"
+class FoldEpilogue(Pass):
+    name = "fold-epilogue"
 
     def call(self, model: ir.Model) -> Step:
-        """--kernels: fold the per-channel affine ops after each RectConv into it
-        (graph/fold.py); the standard forms are left as they are."""
+        """--kernels: fold the per-channel affine ops and the activation after each RectConv
+        into it (graph/fold.py); the standard forms are left as they are."""
         rw = self.rw
         if not rw.settings.kernels:
             return self.done(model, False, "no kernels: nothing to fold")
-        if not rw.settings.fold_affine:
-            return self.done(model, False, "fold_affine off: nothing folded")
-        done = fold_channel_affine(model.graph, rw.lowering().taken)
+        if not rw.settings.fold_epilogue:
+            return self.done(model, False, "fold_epilogue off: nothing folded")
+        done = fold_rect_conv_epilogues(model.graph, rw.lowering().taken)
         if done:
             onnx_ir.passes.common.RemoveUnusedNodesPass()(model)
         ops = sum(len(f.ops) for f in done)
-        return self.done(model, bool(done), f"{_plural(ops, 'per-channel op')} folded into "
-                                            f"{_plural(len(done), 'RectConv')}")
+        acts = sum(1 for f in done if f.activation)
+        return self.done(model, bool(done), f"{_plural(ops, 'op')} folded into "
+                                            f"{_plural(len(done), 'RectConv')} "
+                                            f"({_plural(acts, 'activation')} among them)")
 
 
 class Outcome(Pass):
@@ -437,5 +439,5 @@ class FleetInputs(Pass):
 
 # the pass of a whole rewrite, in order; `info` runs those before Outcome
 PASSES: tuple[type[Pass], ...] = (ExplicitPads, RigBatch, Trace, PlanNodes, Orientation,
-                                  LowerConvs, LowerOps, Target, FoldAffine, Outcome,
+                                  LowerConvs, LowerOps, Target, FoldEpilogue, Outcome,
                                   Provenance, FleetInputs)

@@ -5,7 +5,8 @@ Given the original model, the calibration and the rewritten model, five checks:
 1. provenance: the rewritten model's metadata names this calibration (sha256 of the camera
    at the recorded input size) and settings;
 2. reproduction: rewriting the original again with those settings gives the same model
-   (byte for byte, else the same offset tensors);
+   (byte for byte, else the same offset tensors, and the same kernel nodes with the same
+   attributes: a RectConv's activation is read from the node by check 4);
 3. end to end: original and rewritten models run in onnxruntime (or OpenVINO, `runtime`:
    then the rewritten model's outputs are also compared with onnxruntime's) on the same
    seeded random input; the outputs must be finite and of equal shapes, and how much the
@@ -21,7 +22,8 @@ Given the original model, the calibration and the rewritten model, five checks:
    RectConv, RectSample and its 1x1 Conv or MatMul, or a mixing 1x1 Conv and its RectSum)
    is compared as a whole, its output against the same two DeformConvs of the layer's
    weights at its offsets (upsampled here from the stored field where the kernel upsamples
-   it; batch element b at camera b % cameras); a RectGather (the kernels' form of a
+   it; batch element b at camera b % cameras), then the RectConv's activation (the
+   fold-epilogue pass's, by ONNX's definition); a RectGather (the kernels' form of a
    rectified pooling / Resize / ConvTranspose) against its gather computed here in float64
    from its tables. The torch reference of the whole network (`reference.py`) needs the
    torch module, which cannot be rebuilt from ONNX alone, so it is not used here.
@@ -153,6 +155,15 @@ def _reproduction(res: CheckResult, orig: onnx.ModelProto, out: onnx.ModelProto,
                                worst, 1e-5, worst <= 1e-5,
                                "byte-identical model" if same else
                                f"{len(out_inits)} offset tensors compared"))
+    # the kernel nodes' attributes (the window, the activation folded into a RectConv),
+    # which the per-layer comparison reads from the node itself
+    fresh = {n.name: _attrs(n) for n in again.graph.node if n.domain == DOMAIN}
+    mine = {n.name: _attrs(n) for n in out.graph.node if n.domain == DOMAIN}
+    differ = sorted(n for n in fresh.keys() | mine.keys() if fresh.get(n) != mine.get(n))
+    if fresh or mine:
+        res.items.append(CheckItem("kernel nodes", "kernel nodes and attributes equal a fresh "
+                                   "rewrite's (nodes that differ)", float(len(differ)), 0.0,
+                                   not differ, ", ".join(differ[:5])))
     return report
 
 
@@ -532,17 +543,38 @@ def _per_kernel_layer(res: CheckResult, out: onnx.ModelProto, layers: list[Kerne
                            else a.get("group", 1)),
               "offset_group": int(a.get("offset_group", 1))}
         ref = deform_conv(xx, k.weight, off, k.bias, **kw)
-        scale = float(np.abs(ref).max()) or 1.0
+        scale = float(np.abs(ref).max()) or 1.0  # the convolution's (an activation's less)
+        act = (a.get("activation", b"").decode(), list(a.get("activation_params", [])))
+        ref = _activation(ref, *act)
         err = float(np.abs(y - ref).max() / scale)
         res.items.append(CheckItem(k.name, f"{k.form} vs numpy DeformConv (max rel.){where}",
                                    err, tolerance, err <= tolerance))
         if use_torch:
             tref = torch_deform_conv(xx, k.weight, off, k.bias, mask=None, **kw)
             if tref is not None:
+                tref = _activation(tref, *act)
                 res.torch = True
                 terr = float(np.abs(y - tref).max() / scale)
                 res.items.append(CheckItem(k.name, f"{k.form} vs torchvision (max rel.)"
                                            + where, terr, tolerance, terr <= tolerance))
+
+
+def _activation(y: np.ndarray, name: str, params: list[float]) -> np.ndarray:
+    """A RectConv's activation (its attribute, the fold-epilogue pass's) on its reference
+    output, by ONNX's definition of that operator."""
+    if not name:
+        return y
+    if name == "Relu":
+        return np.maximum(y, 0)
+    if name == "LeakyRelu":
+        return np.where(y < 0, params[0] * y, y)
+    if name == "Clip":
+        return np.clip(y, params[0], params[1])
+    if name == "HardSigmoid":
+        return np.clip(params[0] * y + params[1], 0, 1)
+    if name == "HardSwish":
+        return y * np.clip(y / 6 + 0.5, 0, 1)
+    raise RectonnxError(f"RectConv has an activation rectonnx does not write: {name!r}")
 
 
 def _const_array(model: onnx.ModelProto, name: str) -> np.ndarray | None:

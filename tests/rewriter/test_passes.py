@@ -152,7 +152,7 @@ def test_output_changing_constants_are_settings_recorded_and_checked(camera, tmp
     recorded = json.loads({p.key: p.value for p in model.metadata_props}["rectonnx.settings"])
     for name in ("interp_tolerance", "max_field_bytes", "max_tiled_bytes", "cost_model",
                  "tiled_margin", "fleet_margin", "max_table_bytes", "max_column_bytes",
-                 "fused_max_samples", "fused_max_weight_bytes", "fold_affine"):
+                 "fused_max_samples", "fused_max_weight_bytes", "fold_epilogue"):
         assert name in recorded, name
     assert recorded["interp_tolerance"] == 0.0
     out = tmp_path / "dense.onnx"
@@ -170,7 +170,7 @@ def test_output_changing_constants_are_settings_recorded_and_checked(camera, tmp
                                         ("max_column_bytes", 2.5),
                                         ("fused_max_samples", -1),
                                         ("fused_max_weight_bytes", True),
-                                        ("fold_affine", "no")])
+                                        ("fold_epilogue", "no")])
 def test_bad_values_of_the_new_settings_are_refused_naming_them(camera, knob, value):
     with pytest.raises(RectonnxError, match=knob):
         rectonnx.rewrite(MODEL, camera, input_size=SIZE, **{knob: value})

@@ -163,7 +163,7 @@ VARIANTS = {  # name: rewrite() settings
     "auto,conv-only": {"form": "auto", "ops": "conv"},
     "kernels": {"kernels": True},  # the native kernels where the cost model says so
     # the same without folding the per-channel ops after a RectConv into it (graph/fold.py)
-    "kernels,no-fold": {"kernels": True, "fold_affine": False},
+    "kernels,no-fold": {"kernels": True, "fold_epilogue": False},
 }
 
 

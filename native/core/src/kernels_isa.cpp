@@ -113,6 +113,46 @@ void write_tile(const float* tile, float* y, int64_t b, int64_t p0, int64_t pn, 
     transpose(tile, O, y + b * O * P + p0, P, pn, O);
 }
 
+// f on every one of n floats, a vector at a time (the rest one at a time in a vector)
+template <class F>
+inline void each(float* y, int64_t n, F f) {
+  int64_t i = 0;
+  for (; i + VL <= n; i += VL) store(y + i, f(load(y + i)));
+  for (; i < n; ++i) y[i] = f(bcast(y[i]))[0];
+}
+
+// v < lo ? lo : v and v > hi ? hi : v, lane by lane (a NaN stays NaN, as in ONNX)
+inline vf at_least(vf v, vf lo) { return v < lo ? lo : v; }
+inline vf at_most(vf v, vf hi) { return v > hi ? hi : v; }
+
+// The window's activation on n outputs, in place (ONNX's semantics), in vectors: scalar
+// loops with conditionals compiled to branches (HardSwish then cost 5.6 ms on a 96 x 120 x
+// 160 output, as much as the convolution).
+void activate(float* y, int64_t n, const Window& w) {
+  const vf a = bcast(w.activation_params[0]), b = bcast(w.activation_params[1]);
+  const vf zero = bcast(0.0f), one = bcast(1.0f), sixth = bcast(1.0f / 6.0f),
+           half = bcast(0.5f);
+  switch (w.activation) {
+    case Activation::kNone:
+      return;
+    case Activation::kRelu:
+      each(y, n, [&](vf v) { return at_least(v, zero); });
+      return;
+    case Activation::kLeakyRelu:
+      each(y, n, [&](vf v) { return v < zero ? a * v : v; });
+      return;
+    case Activation::kClip:
+      each(y, n, [&](vf v) { return at_most(at_least(v, a), b); });
+      return;
+    case Activation::kHardSigmoid:
+      each(y, n, [&](vf v) { return at_most(at_least(a * v + b, zero), one); });
+      return;
+    case Activation::kHardSwish:  // x * HardSigmoid(x) with alpha 1/6, beta 0.5
+      each(y, n, [&](vf v) { return v * at_most(at_least(v * sixth + half, zero), one); });
+      return;
+  }
+}
+
 // ---------------------------------------------------------------------------------------
 // Fused depthwise conv of one output pixel: out[c] for channels [c0, c1) of offset group g
 
@@ -453,6 +493,7 @@ void rect_conv(const ConvArgs& a) {
         }
       }
     }
+    activate(tile.get(), pn * O, g.win);
     write_tile(tile.get(), a.y, b, p0, pn, O, P, g.win.channels_last);
   });
 }

@@ -97,6 +97,38 @@ void Window::validate() const {
     fail("offset_group must be at least 1, got " + std::to_string(offset_group));
 }
 
+void Window::set_activation(const std::string& name, const std::vector<float>& params) {
+  struct Known {
+    const char* name;
+    Activation act;
+    size_t params;
+  };
+  static const Known known[] = {{"", Activation::kNone, 0},
+                                {"Relu", Activation::kRelu, 0},
+                                {"LeakyRelu", Activation::kLeakyRelu, 1},
+                                {"Clip", Activation::kClip, 2},
+                                {"HardSigmoid", Activation::kHardSigmoid, 2},
+                                {"HardSwish", Activation::kHardSwish, 0}};
+  for (const Known& k : known) {
+    if (name != k.name) continue;
+    if (params.size() != k.params)
+      fail("activation " + (name.empty() ? std::string("(none)") : name) + " takes " +
+           std::to_string(k.params) + " activation_params, got " +
+           std::to_string(params.size()));
+    for (float v : params)
+      if (!std::isfinite(v)) fail("activation_params must be finite");
+    if (k.act == Activation::kClip && params[0] > params[1])
+      fail("activation Clip needs min <= max, got " + std::to_string(params[0]) + " > " +
+           std::to_string(params[1]));
+    activation = k.act;
+    activation_params[0] = params.size() > 0 ? params[0] : 0.0f;
+    activation_params[1] = params.size() > 1 ? params[1] : 0.0f;
+    return;
+  }
+  fail("unknown activation '" + name + "' (none, Relu, LeakyRelu, Clip, HardSigmoid or "
+       "HardSwish)");
+}
+
 void Window::out_size(int64_t in_h, int64_t in_w, int64_t* out_h, int64_t* out_w) const {
   int64_t in[2] = {in_h, in_w};
   int64_t out[2];
@@ -387,6 +419,7 @@ RectSample::RectSample(const Window& win, int64_t in_c, int64_t in_h, int64_t in
                        const TensorView& offsets)
     : geo_(win, in_c, in_h, in_w) {
   if (geo_.win.group != 1) fail("RectSample has no group attribute (it samples every channel)");
+  if (geo_.win.activation != Activation::kNone) fail("RectSample has no activation (RectConv's)");
   if (geo_.win.channels_last)
     fail("RectSample takes NCHW input only (channels_last is RectConv's and RectSum's)");
   plan_ = Plan::build(geo_, offsets, Plan::kTapMajor);
@@ -413,6 +446,7 @@ RectSum::RectSum(const Window& win, int64_t in_c, int64_t in_h, int64_t in_w, co
     : geo_(win, in_c, in_h, in_w), out_c_(0) {
   const Window& w = geo_.win;
   if (w.group != 1) fail("RectSum has no group (its taps' channel blocks are its own)");
+  if (w.activation != Activation::kNone) fail("RectSum has no activation (RectConv's)");
   if (w.offset_group != 1) fail("RectSum takes offset_group 1, got " + std::to_string(w.offset_group));
   const int64_t K = w.taps();
   if (in_c % K != 0)

@@ -40,6 +40,11 @@ constexpr int64_t kMaxAttribute = 1 << 16;
 // Largest sampling plan one kernel may hold (bytes).
 constexpr int64_t kMaxPlanBytes = int64_t(4) << 30;
 
+// An activation RectConv applies to each output (ONNX's semantics: Relu, LeakyRelu(alpha),
+// Clip(min, max), HardSigmoid(alpha, beta), HardSwish), so that the activation a runtime
+// fuses into its own Conv is fused into the custom op too (rectonnx's fuse-epilogue pass).
+enum class Activation { kNone, kRelu, kLeakyRelu, kClip, kHardSigmoid, kHardSwish };
+
 // The attributes of a rectified convolution / sampling node (ONNX DeformConv's).
 struct Window {
   int64_t kernel[2] = {0, 0};
@@ -53,6 +58,9 @@ struct Window {
   // loops' own layout, so that a runtime whose tensors are channels-last (OpenVINO's CPU
   // plugin) hands them over through a Transpose it folds, and no copy is made either side
   bool channels_last = false;
+  // RectConv only (RectSample and RectSum refuse one): see Activation
+  Activation activation = Activation::kNone;
+  float activation_params[2] = {0.0f, 0.0f};
 
   // From ONNX-style lists (the faces' attribute reading): sizes are checked here.
   static Window from_lists(const std::vector<int64_t>& kernel_shape,
@@ -62,6 +70,10 @@ struct Window {
                            int64_t offset_group, int64_t upsample_offsets,
                            int64_t channels_last = 0);
   void validate() const;  // throws KernelError
+  // The activation from its attribute: "" (none) or an ONNX operator's name above, with
+  // that operator's float attributes in order (LeakyRelu 1, Clip 2, HardSigmoid 2; none
+  // for the others), finite; throws KernelError for anything else.
+  void set_activation(const std::string& name, const std::vector<float>& params);
   int64_t taps() const { return kernel[0] * kernel[1]; }
   // Output size for an input of in_h x in_w (throws when empty).
   void out_size(int64_t in_h, int64_t in_w, int64_t* out_h, int64_t* out_w) const;
