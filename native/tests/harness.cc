@@ -464,6 +464,9 @@ int main() {
       {9, 9, 12, 12, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 9, 1, 1, 1, false, 40.0},
       {33, 33, 6, 7, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 33, 1, 2, 2, true, 1.0},
       {16, 32, 8, 9, 3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, false, 1.0},
+      // depthwise past 128 channels an offset group: bands of 64, the last narrower
+      {200, 200, 6, 7, 5, 5, 1, 1, 1, 1, 2, 2, 2, 2, 200, 1, 2, 2, true, 2.0},
+      {300, 300, 5, 6, 3, 3, 2, 1, 1, 1, 1, 1, 1, 1, 300, 2, 1, 2, false, 1.5},
       // one group: few-channel stems (1 and 4 channels, from 4-float pixels), offset groups,
       // 6-pixel blocks with output channels left over a vector, wide samples (2 pixels)
       {1, 12, 9, 11, 5, 5, 2, 1, 1, 1, 2, 2, 2, 1, 1, 1, 1, 2, false, 2.0},

@@ -99,6 +99,9 @@ LAYERS = {
                               coarse=True),
     "rig of 3, dense": Layer(5, 7, 11, 13, (3, 3), cameras=3),
     "no bias": Layer(8, 8, 9, 11, (3, 3), group=8, bias=False),
+    # past 128 channels the depthwise loop takes bands of 64 (the last one narrower)
+    "wide depthwise, channel bands": Layer(200, 200, 9, 11, (5, 5), pads=(2, 2, 2, 2),
+                                           group=200, coarse=True),
 }
 
 

@@ -31,7 +31,8 @@ RUNTIMES = ["onnxruntime", "openvino"]
 CONV_LAYERS = ["depthwise 3x3", "depthwise 5x5 coarse", "depthwise strided dilated asymmetric",
                "depthwise x2 multiplier", "grouped", "dense 3x3", "stem 7x7 stride 2",
                "four channels, outputs left over a vector",
-               "taps off the border", "one-row map", "rig of 2 cameras", "no bias"]
+               "taps off the border", "one-row map", "rig of 2 cameras", "no bias",
+               "wide depthwise, channel bands"]
 SUM_LAYERS = ["dense 3x3", "stem 7x7 stride 2", "stem asymmetric 4x3", "rig of 3, dense"]
 
 

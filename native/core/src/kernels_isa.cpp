@@ -154,7 +154,8 @@ void activate(float* y, int64_t n, const Window& w) {
 }
 
 // ---------------------------------------------------------------------------------------
-// Fused depthwise conv of one output pixel: out[c] for channels [c0, c1) of offset group g
+// Fused depthwise conv of one output pixel: channels [c0, c1) of offset group g, channel
+// c0 + i written to out[i]
 
 template <int R>
 inline void dw_vectors(const float* xn, int64_t C, const int32_t* base, const float* w4,
@@ -176,7 +177,7 @@ inline void dw_vectors(const float* xn, int64_t C, const int32_t* base, const fl
       acc[r] += load(wr + r * VL) * s;
     }
   }
-  for (int r = 0; r < R; ++r) store(out + c0 + r * VL, acc[r]);
+  for (int r = 0; r < R; ++r) store(out + r * VL, acc[r]);
 }
 
 inline void dw_scalar(const float* xn, int64_t C, const int32_t* base, const float* w4,
@@ -190,7 +191,7 @@ inline void dw_scalar(const float* xn, int64_t C, const int32_t* base, const flo
                       w4[4 * t + 3] * r0[sy + sx];
       acc += wt[t * O + c] * s;
     }
-    out[c] = acc;
+    out[c - c0] = acc;
   }
 }
 
@@ -365,6 +366,63 @@ inline void gather_vectors(const float* xn, int64_t C, const int32_t* ix, const 
 
 }  // namespace
 
+// The depthwise layers' loop (one input channel a group): tasks over (image, band of
+// channels, block of pixels), a band's chunks of 32 channels outside and the block's pixels
+// inside, so that the input a chunk reads (its channels over the rows the block's taps
+// reach) stays in a core's cache while the pixels walk over it, however wide the layer
+// (with every channel a task, a 960-channel layer's tasks held 16 pixels each and re-read
+// their rows from L3: 27.5 cycles a tap and chunk against 20-23 for 96 channels)
+void depthwise_conv(const ConvArgs& a, const float* xs) {
+  const Geometry& g = *a.geo;
+  const Plan& plan = *a.plan;
+  const int64_t C = g.channels, H = g.in_h, W = g.in_w, O = a.out_c;
+  const int64_t K = g.win.taps(), P = g.pixels(), G = g.win.offset_group, cpg = C / G;
+  const int64_t sx = plan.ox * C, sy = plan.oy * C;
+  // a band: an offset group's channels up to 128 of them (the layers of PP-OCRv4's and
+  // LR-ASPP's early stages, as fast as with all of them), else 64 (two chunks of 32)
+  const int64_t band_c = cpg <= 128 ? cpg : 64;
+  const int64_t per_group = (cpg + band_c - 1) / band_c, bands = G * per_group;
+  const int64_t block = std::max<int64_t>(8, std::min<int64_t>(256, 16384 / band_c));
+  const int64_t blocks = (P + block - 1) / block;
+  parallel_for(*a.par, size_t(a.batch * bands * blocks), [&](size_t task) {
+    const int64_t b = int64_t(task) / (bands * blocks);
+    const int64_t band = (int64_t(task) / blocks) % bands, p0 = (int64_t(task) % blocks) * block;
+    const int64_t pn = std::min(block, P - p0);
+    const int64_t gi = band / per_group;
+    const int64_t c0 = gi * cpg + (band % per_group) * band_c;
+    const int64_t c1 = std::min(c0 + band_c, (gi + 1) * cpg), cw = c1 - c0;
+    const int64_t cam = b % plan.cameras;
+    const float* xn = xs + b * H * W * C;
+    std::unique_ptr<float[]> tile(new float[size_t(pn * cw)]);  // [p][c - c0]
+    const size_t e0 = plan.entry(cam, gi) + size_t(p0 * K);
+    for (int64_t c = c0; c < c1;) {
+      const int64_t r = std::min<int64_t>(4, (c1 - c) / VL);
+      for (int64_t p = 0; p < pn; ++p) {
+        const size_t e = e0 + size_t(p * K);
+        const int32_t* base = plan.base.data() + e;
+        const float* w4 = plan.weight.data() + 4 * e;
+        float* out = tile.get() + p * cw + (c - c0);
+        switch (r) {
+          case 4: dw_vectors<4>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
+          case 3: dw_vectors<3>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
+          case 2: dw_vectors<2>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
+          case 1: dw_vectors<1>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
+          default: dw_scalar(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, c1, out);
+        }
+      }
+      c = r ? c + r * VL : c1;
+    }
+    activate(tile.get(), pn * cw, g.win);
+    if (g.win.channels_last) {
+      for (int64_t p = 0; p < pn; ++p)
+        std::memcpy(a.y + (b * P + p0 + p) * O + c0, tile.get() + p * cw,
+                    size_t(cw) * sizeof(float));
+    } else {
+      transpose(tile.get(), cw, a.y + (b * O + c0) * P + p0, P, pn, cw);
+    }
+  });
+}
+
 void rect_conv(const ConvArgs& a) {
   const Geometry& g = *a.geo;
   const Plan& plan = *a.plan;
@@ -377,11 +435,18 @@ void rect_conv(const ConvArgs& a) {
 
   // one group: a flat product over k = t * C + ci for up to 6 pixels at a time (2 where
   // their samples would crowd the cache: the pass offers RectConv within this count only,
-  // by default, the fused_max_samples setting, geometry/forms.py); few channels: their samples from 4-float pixels
+  // by default, the fused_max_samples setting, geometry/forms.py); few channels: their
+  // samples from 4-float pixels (depthwise layers: depthwise_conv)
   const bool flat = g.win.group == 1 && !depthwise;
   const bool few = flat && C <= 4 && G == 1;
   const int64_t npb = !flat ? 2 : ps <= 1024 ? 6 : 2;
   std::unique_ptr<Scratch> scratch;
+  if (depthwise) {
+    const float* xd = channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
+                                          &scratch);
+    depthwise_conv(a, xd);
+    return;
+  }
   const float* xs = few ? padded4_input(a.x, a.batch, C, H, W, g.win.channels_last, *a.par,
                                         &scratch)
                         : channels_last_input(a.x, a.batch, C, H, W, g.win.channels_last,
@@ -399,7 +464,7 @@ void rect_conv(const ConvArgs& a) {
     const int64_t cam = b % plan.cameras;
     const float* xn = xs + b * H * W * px;
     std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
-    std::vector<float> s(depthwise ? 0 : size_t(npb * ps + 4));  // npb pixels' samples
+    std::vector<float> s(size_t(npb * ps + 4));  // npb pixels' samples
     // every offset group's samples of output pixel pi (channels-last rows) into dst
     auto samples = [&](int64_t pi, float* dst) {
       for (int64_t gi = 0; gi < G; ++gi) {
@@ -408,31 +473,7 @@ void rect_conv(const ConvArgs& a) {
                      gi * cpg, (gi + 1) * cpg, dst);
       }
     };
-    if (depthwise) {
-      // channel chunks outside, pixels inside: a chunk's input rows stay in cache while the
-      // block's pixels walk over them
-      for (int64_t gi = 0; gi < G; ++gi) {
-        const size_t e0 = plan.entry(cam, gi) + size_t(p0 * K);
-        const int64_t c1 = (gi + 1) * cpg;
-        for (int64_t c = gi * cpg; c < c1;) {
-          const int64_t r = std::min<int64_t>(4, (c1 - c) / VL);
-          for (int64_t p = 0; p < pn; ++p) {
-            const size_t e = e0 + size_t(p * K);
-            const int32_t* base = plan.base.data() + e;
-            const float* w4 = plan.weight.data() + 4 * e;
-            float* out = tile.get() + p * O;
-            switch (r) {
-              case 4: dw_vectors<4>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
-              case 3: dw_vectors<3>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
-              case 2: dw_vectors<2>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
-              case 1: dw_vectors<1>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
-              default: dw_scalar(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, c1, out);
-            }
-          }
-          c = r ? c + r * VL : c1;
-        }
-      }
-    } else if (flat) {
+    if (flat) {
       const int64_t sx4 = plan.ox * 4, sy4 = plan.oy * 4;
       for (int64_t p = 0; p < pn; p += npb) {
         const int np = int(std::min(npb, pn - p));
