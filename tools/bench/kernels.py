@@ -6,6 +6,7 @@ kernels' cost models (rectonnx/geometry/forms.py) to such timings.
                                   [--only dw3,dw5,dw5_wide,stem,dense,grouped]
     python -m tools.bench.kernels --fit [--runs 7] [--runtime openvino]
     python -m tools.bench.kernels --refit OUTPUT.txt   # the fit again, from a --fit's output
+    python -m tools.bench.kernels --against DIR [--only dw5,dw672,...] [--runs 4]
 
 For each layer one single-Conv model, rewritten from the same offsets (the WoodScape front
 camera's, geometry.kernels.layer_offsets, at the layer's own input size): "Conv" (the
@@ -27,7 +28,12 @@ runtime, the machine and the date (COST_MODEL_RUNTIMES, KERNEL_COST_MODELS). Rec
 timed and fitted on the layers it is a candidate for (geometry.forms.kernel_candidates:
 depthwise ones, and one-group ones within its fused bounds, priced by their own features).
 `--refit` reads the timings table a --fit printed and fits again (a change of the features
-needs no new timings). Compare rows of one run only, on a quiet machine.
+needs no new timings). `--against DIR`: RectConv of the depthwise layers (LAYERS' and
+WIDE_LAYERS, LR-ASPP's 672 and 960 channels at 31x40, by default) in two builds of the
+kernels in one process, the package's and DIR's (`rectonnx kernels build --out DIR` in a
+checkout of the code before a change), onnxruntime only, alternated in blocks, each one's
+median ms and new / before, and whether their outputs are the same bit for bit. Compare
+rows of one run only, on a quiet machine.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ import ctypes
 import re
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -54,7 +61,7 @@ from rectonnx.runtimes import open_session
 from rectonnx.runtimes.bench import cpu_info, cpu_line, timed_block
 from rectonnx.runtimes.kernels import onnxruntime_library
 from rectonnx.settings import Settings
-from tools.support.common import WOODSCAPE
+from tools.support.common import WOODSCAPE, interleaved
 from tools.support.costs import print_fit
 
 LAYERS = {  # name: C, O, kernel, stride, group, input H, W
@@ -65,6 +72,8 @@ LAYERS = {  # name: C, O, kernel, stride, group, input H, W
     "dense": (64, 64, 3, 1, 1, 120, 160),  # a dense 3x3
     "grouped": (128, 128, 3, 1, 32, 60, 80),  # ResNeXt-like: 4 channels per group
 }
+# --against: also the wide depthwise layers of LR-ASPP (MobileNetV3-Large at 483x640)
+WIDE_LAYERS = {"dw672": (672, 672, 5, 1, 672, 31, 40), "dw960": (960, 960, 5, 1, 960, 31, 40)}
 FORMS = ("Conv", "DeformConv", "RectConv", "RectSample+Conv")
 # --fit: C, O, kernel, stride, group, dilation, input H, W
 FIT_LAYERS = [
@@ -255,21 +264,59 @@ def fit(camera, runtime: str, threads: int, runs: int, warmup: int) -> None:
     print_fit(samples, labels)
 
 
+def against(before: Path, names: list[str], camera, threads: int, runs: int,
+            block: int) -> None:
+    """--against: RectConv of each layer in the kernels built in `before` and in the
+    package's, one process, alternated in blocks (module docstring)."""
+    import onnxruntime as ort
+
+    libs = {"before": before / "librectonnx_ort.so", "new": onnxruntime_library()}
+    print("| layer | C -> O, k, stride, group, input | before ms | new ms | new / before | "
+          "same output |")
+    print("|---|---|---|---|---|---|")
+    for name in names:
+        c, o, k, s, g, h, w = {**LAYERS, **WIDE_LAYERS}[name]
+        model = rewritten(conv_model(c, o, k, s, g, h, w), camera.resized(w, h),
+                          "RectConv").SerializeToString()
+        x = np.random.default_rng(1).random((1, c, h, w), dtype=np.float32)
+        sessions = {}
+        for tag, lib in libs.items():
+            so = ort.SessionOptions()
+            so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
+            so.register_custom_ops_library(str(lib))
+            sessions[tag] = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+        outs = {tag: sess.run(None, {"x": x})[0] for tag, sess in sessions.items()}
+        t = interleaved({tag: (lambda sess=sess, x=x: sess.run(None, {"x": x}))
+                         for tag, sess in sessions.items()}, runs, block=block)
+        ms = {tag: 1e3 * statistics.median(v) for tag, v in t.items()}
+        same = "yes" if np.array_equal(outs["before"], outs["new"]) else "NO"
+        print(f"| {name} | {describe(c, o, k, s, g, h, w)} | {ms['before']:.2f} | "
+              f"{ms['new']:.2f} | {ms['new'] / ms['before']:.2f} | {same} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=None, help="default 15, with --fit 7")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runtime", choices=("onnxruntime", "openvino"), default="onnxruntime")
-    ap.add_argument("--only", default=",".join(LAYERS),
-                    help=f"comma-separated layers of {', '.join(LAYERS)}")
+    ap.add_argument("--only", default=None,
+                    help=f"comma-separated layers of {', '.join(LAYERS)} (--against: also "
+                         f"{', '.join(WIDE_LAYERS)})")
+    ap.add_argument("--against", metavar="DIR", type=Path,
+                    help="time RectConv in the kernels built in DIR too "
+                         "(rectonnx kernels build --out DIR)")
     ap.add_argument("--fit", action="store_true",
                     help="time every exact form of FIT_LAYERS and fit the cost model")
     ap.add_argument("--refit", metavar="OUTPUT", help="fit again from a --fit's output")
     ap.add_argument("--calib", default=str(WOODSCAPE))
-    ap.add_argument("--block", type=int, default=1,
-                    help="timed runs of a form in a row per round, after 0.25 s of untimed ones")
+    ap.add_argument("--block", type=int, default=None,
+                    help="timed runs of a form in a row per round, after 0.25 s of untimed ones "
+                         "(default 1; with --against 15: onnxruntime's spinning threads slow "
+                         "a session run right after another's)")
     args = ap.parse_args()
+    if args.block is None:
+        args.block = 15 if args.against else 1
     if args.block < 1:
         ap.error(f"--block must be at least 1, got {args.block}")
     if args.refit:
@@ -277,6 +324,22 @@ def main() -> None:
         return
     camera = load_camera(check_input_file(args.calib, "calibration"))
     runs = args.runs if args.runs is not None else 7 if args.fit else 15
+    known = {**LAYERS, **WIDE_LAYERS} if args.against else LAYERS
+    default = [n for n, v in known.items() if v[0] == v[4]] if args.against else list(LAYERS)
+    names = args.only.split(",") if args.only else default
+    bad = [n for n in names if n not in known]
+    if bad:
+        ap.error(f"unknown layers {bad}; the layers: {', '.join(known)}")
+    if args.against:
+        if not (args.against / "librectonnx_ort.so").is_file():
+            ap.error(f"{args.against / 'librectonnx_ort.so'} not found: build the other "
+                     "checkout's kernels with `rectonnx kernels build --out DIR`")
+        print(f"bench_kernels --against {args.against}: onnxruntime, {args.threads} threads, "
+              f"{runs} rounds in blocks of {args.block}; {kernels_isa()}")
+        print(cpu_line(cpu_info()))
+        against(args.against, names, camera, args.threads, runs, args.block)
+        print(cpu_line(cpu_info()))
+        return
     what = "cost-model fit" if args.fit else "bench_kernels"
     print(f"{what}: {args.runtime}, {args.threads} threads, {runs} runs "
           f"interleaved (blocks of {args.block}) after {args.warmup} warm-up; {kernels_isa()}")
@@ -288,7 +351,7 @@ def main() -> None:
     print("| layer | C -> O, k, stride, group, input | form | median ms | x Conv | "
           "max diff / scale |")
     print("|---|---|---|---|---|---|")
-    for name in args.only.split(","):
+    for name in names:
         c, o, k, s, g, h, w = LAYERS[name]
         shape = describe(c, o, k, s, g, h, w)
         for f, ms, ratio, diff in bench_layer(name, camera, args.runtime, threads=args.threads,
