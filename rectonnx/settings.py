@@ -474,6 +474,8 @@ class Settings:
         names = {f.name for f in fields(cls) if not f.name.startswith("_")}
         knobs = {k: v for k, v in doc.items() if k in names}
         knobs.setdefault("ops", list(LEGACY_OPS))
+        # written before the fold-epilogue pass existed: nothing was folded
+        knobs.setdefault("fold_epilogue", False)
         unknown = sorted(set(doc) - names - {"input_size", "camera_model"})
         if unknown:
             raise RectonnxError(f"{where}: unknown field(s) {unknown}; was it written by a "

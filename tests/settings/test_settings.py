@@ -27,11 +27,13 @@ def test_metadata_round_trip_keeps_every_knob():
 
 def test_a_file_from_before_a_knob_existed_reads_as_it_was_written():
     """Keys added later take the behaviour of the release that wrote the file: no `ops`
-    key means Convs only (the first releases), no crop, the default forms."""
+    key means Convs only (the first releases), no `fold_epilogue` nothing folded after a
+    RectConv, no crop, the default forms."""
     old = json.dumps({"input_size": [64, 48], "include": None, "exclude": None,
                       "orientation": "up", "scale": 1.0, "camera_model": "radial_poly"})
     s, size = Settings.from_metadata(old)
     assert s.ops == ("conv",) and s.crop is None and s.transpose_form == "pull"
+    assert s.fold_epilogue is False and Settings().fold_epilogue is True
     assert size == (48, 64)
 
 
