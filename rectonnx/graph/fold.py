@@ -34,7 +34,6 @@ from .kernel_ops import DOMAIN, RECT_CONV
 from .nodes import attr_ints, input_const
 
 FOLDABLE = ("BatchNormalization", "Mul", "Add", "Sub")
-ACTIVATIONS = ("Relu", "LeakyRelu", "Clip", "HardSigmoid", "HardSwish")  # the kernel's
 _F32_MAX = float(np.finfo(np.float32).max)  # a Clip bound not given
 
 
@@ -181,7 +180,7 @@ def _vector(c: np.ndarray | None, o: int) -> np.ndarray | None:
 def _affine(node: ir.Node, y: ir.Value, o: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(s, t) with node(y) = y * s + t per channel, where `node` is one of FOLDABLE reading
     `y` and its other inputs constants; else None."""
-    op = node.op_type if node.domain in ("", "ai.onnx") else ""
+    op = _op(node)
     if op == "BatchNormalization":
         if len(node.inputs) != 5 or node.inputs[0] is not y or any(
                 v.uses() for v in node.outputs[1:]):

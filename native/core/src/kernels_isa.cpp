@@ -378,8 +378,8 @@ void depthwise_conv(const ConvArgs& a, const float* xs) {
   const int64_t C = g.channels, H = g.in_h, W = g.in_w, O = a.out_c;
   const int64_t K = g.win.taps(), P = g.pixels(), G = g.win.offset_group, cpg = C / G;
   const int64_t sx = plan.ox * C, sy = plan.oy * C;
-  // a band: an offset group's channels up to 128 of them (the layers of PP-OCRv4's and
-  // LR-ASPP's early stages, as fast as with all of them), else 64 (two chunks of 32)
+  // a band: all of an offset group's channels up to 128 (the loop as it was before bands),
+  // else 64 (two chunks of 32)
   const int64_t band_c = cpg <= 128 ? cpg : 64;
   const int64_t per_group = (cpg + band_c - 1) / band_c, bands = G * per_group;
   const int64_t block = std::max<int64_t>(8, std::min<int64_t>(256, 16384 / band_c));
