@@ -4,7 +4,7 @@ kernels' cost models (rectonnx/geometry/forms.py) to such timings.
 
     python -m tools.bench.kernels [--runs 15] [--block 1] [--threads 2] [--runtime onnxruntime]
                                   [--only dw3,dw5,dw5_wide,stem,dense,grouped]
-    python -m tools.bench.kernels --fit [--runs 7] [--runtime openvino]
+    python -m tools.bench.kernels --fit [--runs 7] [--block 5] [--runtime openvino]
     python -m tools.bench.kernels --refit OUTPUT.txt   # the fit again, from a --fit's output
     python -m tools.bench.kernels --against DIR [--only dw5,dw672,...] [--runs 4]
 
@@ -242,7 +242,7 @@ def refit(path: str) -> None:
     print_fit(samples, labels)
 
 
-def fit(camera, runtime: str, threads: int, runs: int, warmup: int) -> None:
+def fit(camera, runtime: str, threads: int, runs: int, warmup: int, block: int = 1) -> None:
     """Every exact form of FIT_LAYERS timed (module docstring), then the fit printed."""
     defaults = Settings()
     samples: dict[str, list] = {f: [] for f in FIT_FORMS}
@@ -255,7 +255,7 @@ def fit(camera, runtime: str, threads: int, runs: int, warmup: int) -> None:
         mixed = forms.mix_applies(shape, float("inf"), defaults.mixed_max_bytes)
         names = ("Conv", "DeformConv", *(("mix+sample",) if mixed else ()),
                  *forms.kernel_candidates(shape, defaults.mixed_max_bytes))
-        rows = time_forms(layer, camera, runtime, threads, runs, warmup, names)
+        rows = time_forms(layer, camera, runtime, threads, runs, warmup, names, block)
         for f, ms, ratio, diff in rows:
             dd = "-" if f == "Conv" else f"{diff:.1e}"
             print(f"| {describe(c, o, k, s, g, h, w, d)} | {f} | {ms:.2f} | {ratio:.2f} | "
@@ -345,7 +345,7 @@ def main() -> None:
           f"interleaved (blocks of {args.block}) after {args.warmup} warm-up; {kernels_isa()}")
     print(cpu_line(cpu_info()))
     if args.fit:
-        fit(camera, args.runtime, args.threads, runs, args.warmup)
+        fit(camera, args.runtime, args.threads, runs, args.warmup, args.block)
         print(cpu_line(cpu_info()))
         return
     print("| layer | C -> O, k, stride, group, input | form | median ms | x Conv | "
