@@ -49,12 +49,8 @@ class Folded:
 
 def _only_user(v: ir.Value, graph: ir.Graph) -> ir.Node | None:
     """The one node that reads `v`, where `v` is no graph output and read once."""
-    if v in graph.outputs:
-        return None
-    users = v.uses()
-    if len(users) != 1:
-        return None
-    return users[0].node
+    readers = _readers(v, graph)
+    return readers[0] if readers is not None and len(readers) == 1 else None
 
 
 def _per_channel(c: np.ndarray | None, o: int) -> np.ndarray | None:
@@ -74,7 +70,7 @@ def _op(node: ir.Node) -> str:
 
 def _scalar(node: ir.Node, i: int) -> float | None:
     """Input i of `node` as one float constant, else None."""
-    c = input_const(node, i) if len(node.inputs) > i and node.inputs[i] is not None else None
+    c = input_const(node, i)
     if c is None or c.size != 1 or c.dtype.kind != "f":
         return None
     return float(c.reshape(()))

@@ -334,6 +334,13 @@ def main() -> None:
         if not (args.against / "librectonnx_ort.so").is_file():
             ap.error(f"{args.against / 'librectonnx_ort.so'} not found: build the other "
                      "checkout's kernels with `rectonnx kernels build --out DIR`")
+        import onnxruntime as ort
+
+        try:  # a file that is no library: one line, not a traceback per layer
+            ort.SessionOptions().register_custom_ops_library(
+                str(args.against / "librectonnx_ort.so"))
+        except Exception as e:
+            ap.error(f"{args.against / 'librectonnx_ort.so'} does not load: {e}")
         print(f"bench_kernels --against {args.against}: onnxruntime, {args.threads} threads, "
               f"{runs} rounds in blocks of {args.block}; {kernels_isa()}")
         print(cpu_line(cpu_info()))
