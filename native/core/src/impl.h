@@ -3,9 +3,11 @@
 // and chosen at run time by isa().
 #pragma once
 
+#include <algorithm>
 #include <exception>
 #include <memory>
 #include <mutex>
+#include <new>
 
 #include "rectonnx/kernels.h"
 
@@ -77,19 +79,35 @@ void parallel_for(const Parallel& par, size_t n, F&& f) {
   if (box.error) std::rethrow_exception(box.error);
 }
 
+// 64-byte aligned floats (a cache line) for the loops' tiles and copies
+struct AlignedFree {
+  void operator()(float* p) const { ::operator delete(p, std::align_val_t(64)); }
+};
+using AlignedFloats = std::unique_ptr<float[], AlignedFree>;
+inline AlignedFloats aligned_floats(size_t n) {
+  return AlignedFloats(
+      static_cast<float*>(::operator new(std::max<size_t>(n, 1) * sizeof(float), std::align_val_t(64))));
+}
+
 // Scratch memory for one run (the loops' channels-last copies of the input), taken from and
 // given back to a process-wide pool: the layers of a model run one after another, so a few
 // buffers serve them all, without a fresh allocation (and its page faults) per run.
+// A buffer starts 32 bytes past a cache line (kSkew floats), so that every vector of a row
+// whose channels are a multiple of 8 lies in one 32-byte half of a line. glibc's large
+// blocks start 16 bytes past a page: their vectors all straddled, and the depthwise loop ran
+// 10-25 % slower. 32 past the line rather than on it, against the weights on it: a 96-channel
+// 5x5 layer ran ~12 % faster so, the others alike (docs/kernels.md, "Alignment").
 class Scratch {
  public:
+  static constexpr size_t kSkew = 8;
   explicit Scratch(size_t floats);
   ~Scratch();
   Scratch(const Scratch&) = delete;
   Scratch& operator=(const Scratch&) = delete;
-  float* get() const { return buf_.get(); }
+  float* get() const { return buf_.get() + kSkew; }
 
  private:
-  std::unique_ptr<float[]> buf_;
+  AlignedFloats buf_;
   size_t cap_ = 0;
 };
 

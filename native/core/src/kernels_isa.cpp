@@ -393,7 +393,7 @@ void depthwise_conv(const ConvArgs& a, const float* xs) {
     const int64_t c1 = std::min(c0 + band_c, (gi + 1) * cpg), cw = c1 - c0;
     const int64_t cam = b % plan.cameras;
     const float* xn = xs + b * H * W * C;
-    std::unique_ptr<float[]> tile(new float[size_t(pn * cw)]);  // [p][c - c0]
+    AlignedFloats tile = aligned_floats(size_t(pn * cw));  // [p][c - c0]
     const size_t e0 = plan.entry(cam, gi) + size_t(p0 * K);
     for (int64_t c = c0; c < c1;) {
       const int64_t r = std::min<int64_t>(4, (c1 - c) / VL);
@@ -463,8 +463,8 @@ void rect_conv(const ConvArgs& a) {
     const int64_t pn = std::min(block, P - p0);
     const int64_t cam = b % plan.cameras;
     const float* xn = xs + b * H * W * px;
-    std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
-    std::vector<float> s(size_t(npb * ps + 4));  // npb pixels' samples
+    AlignedFloats tile = aligned_floats(size_t(pn * O));
+    aligned_vector<float> s(size_t(npb * ps + 4));  // npb pixels' samples
     // every offset group's samples of output pixel pi (channels-last rows) into dst
     auto samples = [&](int64_t pi, float* dst) {
       for (int64_t gi = 0; gi < G; ++gi) {
@@ -563,7 +563,7 @@ void rect_sample(const SampleArgs& a) {
       const int64_t pn = std::min(block, P - p0);
       const int64_t cam = b % plan.cameras;
       const float* xn = nhwc.get() + b * H * W * C;
-      std::unique_ptr<float[]> tile(new float[size_t(block * cpg)]);
+      AlignedFloats tile = aligned_floats(size_t(block * cpg));
       for (int64_t gi = 0; gi < G; ++gi) {
         const size_t e0 = plan.entry(cam, gi);
         const int64_t cb = gi * cpg;
@@ -705,7 +705,7 @@ void rect_sum(const SumArgs& a) {
     const int64_t pn = std::min(block, P - p0);
     const int64_t cam = b % plan.cameras;
     const float* xn = xs + b * H * W * C;
-    std::unique_ptr<float[]> tile(new float[size_t(pn * O)]);
+    AlignedFloats tile = aligned_floats(size_t(pn * O));
     const size_t e0 = plan.entry(cam, 0) + size_t(p0 * K);
     for (int64_t c = 0; c < O;) {
       const int64_t r = std::min<int64_t>(4, (O - c) / VL);
@@ -757,7 +757,7 @@ void rect_gather(const GatherArgs& a) {
       const int64_t b = int64_t(task) / blocks, m0 = (int64_t(task) % blocks) * block;
       const int64_t mn = std::min(block, M - m0);
       const float* xn = nhwc.get() + b * L * C;
-      std::unique_ptr<float[]> tile(new float[size_t(mn * C)]);
+      AlignedFloats tile = aligned_floats(size_t(mn * C));
       for (int64_t c = 0; c < C;) {
         const int64_t r = std::min<int64_t>(4, (C - c) / VL);
         for (int64_t m = 0; m < mn; ++m) {

@@ -8,6 +8,10 @@
 
 #include "impl.h"
 
+#if defined(__SANITIZE_ADDRESS__)
+#include <sanitizer/asan_interface.h>
+#endif
+
 namespace rectonnx {
 
 namespace {
@@ -528,8 +532,22 @@ namespace {
 constexpr size_t kPoolBuffers = 4;
 constexpr size_t kPoolBytes = size_t(1) << 30;
 std::mutex g_pool_mu;
-std::vector<std::pair<size_t, std::unique_ptr<float[]>>> g_pool;
+std::vector<std::pair<size_t, AlignedFloats>> g_pool;
 }  // namespace
+
+// The skew's floats before get() are no buffer's: poisoned under AddressSanitizer, so that a
+// read there still fails the sanitized harness
+static void poison_skew(float* buf, bool on) {
+#if defined(__SANITIZE_ADDRESS__)
+  if (on)
+    ASAN_POISON_MEMORY_REGION(buf, Scratch::kSkew * sizeof(float));
+  else
+    ASAN_UNPOISON_MEMORY_REGION(buf, Scratch::kSkew * sizeof(float));
+#else
+  (void)buf;
+  (void)on;
+#endif
+}
 
 Scratch::Scratch(size_t floats) {
   {
@@ -542,15 +560,18 @@ Scratch::Scratch(size_t floats) {
       cap_ = g_pool[best].first;
       buf_ = std::move(g_pool[best].second);
       g_pool.erase(g_pool.begin() + std::ptrdiff_t(best));
-      return;
     }
   }
-  cap_ = std::max<size_t>(floats, 1);
-  buf_.reset(new float[cap_]);
+  if (!buf_) {
+    cap_ = std::max<size_t>(floats, 1);
+    buf_ = aligned_floats(cap_ + kSkew);
+  }
+  poison_skew(buf_.get(), true);
 }
 
 Scratch::~Scratch() {
   if (!buf_) return;
+  poison_skew(buf_.get(), false);
   std::lock_guard<std::mutex> lock(g_pool_mu);
   g_pool.emplace_back(cap_, std::move(buf_));
   // keep the largest few, within the byte bound

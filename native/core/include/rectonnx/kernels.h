@@ -23,11 +23,31 @@
 #include <cstring>
 #include <memory>
 #include <mutex>
+#include <new>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
 namespace rectonnx {
+
+// Storage the loops read as vectors, on a 64-byte boundary (a cache line): glibc gives 16,
+// and a vector that straddles a 32-byte boundary costs (docs/kernels.md, "Alignment").
+template <class T>
+struct LineAligned {
+  using value_type = T;
+  static constexpr std::align_val_t kAlign{64};
+  LineAligned() = default;
+  template <class U>
+  LineAligned(const LineAligned<U>&) {}
+  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), kAlign)); }
+  void deallocate(T* p, size_t) { ::operator delete(p, kAlign); }
+  template <class U>
+  bool operator==(const LineAligned<U>&) const { return true; }
+  template <class U>
+  bool operator!=(const LineAligned<U>&) const { return false; }
+};
+template <class T>
+using aligned_vector = std::vector<T, LineAligned<T>>;
 
 class KernelError : public std::runtime_error {
  public:
@@ -151,8 +171,8 @@ class RectConv {
  private:
   Geometry geo_;
   int64_t out_c_;
-  std::vector<float> wt_;    // depthwise: [t][o]; general: [group][t][ci][oi]
-  std::vector<float> bias_;  // O (zeros when absent)
+  aligned_vector<float> wt_;    // depthwise: [t][o]; general: [group][t][ci][oi]
+  aligned_vector<float> bias_;  // O (zeros when absent)
   Plan plan_;
 };
 
@@ -197,7 +217,7 @@ class RectSum {
  private:
   Geometry geo_;
   int64_t out_c_;
-  std::vector<float> bias_;  // O (zeros when absent)
+  aligned_vector<float> bias_;  // O (zeros when absent)
   Plan plan_;
 };
 
