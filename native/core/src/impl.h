@@ -79,14 +79,14 @@ void parallel_for(const Parallel& par, size_t n, F&& f) {
   if (box.error) std::rethrow_exception(box.error);
 }
 
-// 64-byte aligned floats (a cache line) for the loops' tiles and copies
+// Floats on a cache line (kLineAlign) for the loops' tiles and copies
 struct AlignedFree {
-  void operator()(float* p) const { ::operator delete(p, std::align_val_t(64)); }
+  void operator()(float* p) const { ::operator delete(p, kLineAlign); }
 };
 using AlignedFloats = std::unique_ptr<float[], AlignedFree>;
 inline AlignedFloats aligned_floats(size_t n) {
   return AlignedFloats(
-      static_cast<float*>(::operator new(std::max<size_t>(n, 1) * sizeof(float), std::align_val_t(64))));
+      static_cast<float*>(::operator new(std::max<size_t>(n, 1) * sizeof(float), kLineAlign)));
 }
 
 // Scratch memory for one run (the loops' channels-last copies of the input), taken from and
@@ -95,8 +95,9 @@ inline AlignedFloats aligned_floats(size_t n) {
 // A buffer starts 32 bytes past a cache line (kSkew floats), so that every vector of a row
 // whose channels are a multiple of 8 lies in one 32-byte half of a line. glibc's large
 // blocks start 16 bytes past a page: their vectors all straddled, and the depthwise loop ran
-// 10-25 % slower. 32 past the line rather than on it, against the weights on it: a 96-channel
-// 5x5 layer ran ~12 % faster so, the others alike (docs/kernels.md, "Alignment").
+// 10-25 % slower. 32 past the line rather than on it: a 96-channel 5x5 layer ran ~12 %
+// faster so, whatever the weights' alignment, and the other layers measured alike
+// (docs/kernels.md, "Alignment").
 class Scratch {
  public:
   static constexpr size_t kSkew = 8;

@@ -30,12 +30,13 @@
 
 namespace rectonnx {
 
-// Storage the loops read as vectors, on a 64-byte boundary (a cache line): glibc gives 16,
-// and a vector that straddles a 32-byte boundary costs (docs/kernels.md, "Alignment").
+// Storage the loops read as vectors starts on a cache line (kLineAlign bytes): glibc gives
+// 16, and a vector that straddles a 32-byte boundary costs (docs/kernels.md, "Alignment").
+constexpr std::align_val_t kLineAlign{64};
 template <class T>
 struct LineAligned {
   using value_type = T;
-  static constexpr std::align_val_t kAlign{64};
+  static constexpr std::align_val_t kAlign = kLineAlign;
   LineAligned() = default;
   template <class U>
   LineAligned(const LineAligned<U>&) {}
