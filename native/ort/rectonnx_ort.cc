@@ -54,22 +54,24 @@ bool absent(OrtStatus* st, const char* name, const char* type) {
                    code};
 }
 
-bool get_ints(const OrtKernelInfo* info, const char* name, std::vector<int64_t>* out) {
+// An optional array attribute through the C API's getter for its element type (`get`:
+// first the size, then the values); false when absent.
+template <class T, class Get>
+bool get_array(const OrtKernelInfo* info, const char* name, const char* type, Get get,
+               std::vector<T>* out) {
   size_t n = 0;
-  if (absent(g_api->KernelInfoGetAttributeArray_int64(info, name, nullptr, &n), name, "ints"))
-    return false;
-  out->assign(n, 0);
-  if (n) check(g_api->KernelInfoGetAttributeArray_int64(info, name, out->data(), &n));
+  if (absent(get(info, name, nullptr, &n), name, type)) return false;
+  out->assign(n, T());
+  if (n) check(get(info, name, out->data(), &n));
   return true;
 }
 
+bool get_ints(const OrtKernelInfo* info, const char* name, std::vector<int64_t>* out) {
+  return get_array(info, name, "ints", g_api->KernelInfoGetAttributeArray_int64, out);
+}
+
 bool get_floats(const OrtKernelInfo* info, const char* name, std::vector<float>* out) {
-  size_t n = 0;
-  if (absent(g_api->KernelInfoGetAttributeArray_float(info, name, nullptr, &n), name, "floats"))
-    return false;
-  out->assign(n, 0.0f);
-  if (n) check(g_api->KernelInfoGetAttributeArray_float(info, name, out->data(), &n));
-  return true;
+  return get_array(info, name, "floats", g_api->KernelInfoGetAttributeArray_float, out);
 }
 
 std::string get_string(const OrtKernelInfo* info, const char* name) {
