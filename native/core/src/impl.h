@@ -79,14 +79,14 @@ void parallel_for(const Parallel& par, size_t n, F&& f) {
   if (box.error) std::rethrow_exception(box.error);
 }
 
-// Floats on a cache line (kLineAlign) for the loops' tiles and copies
+// Floats on a cache line for the loops' tiles and copies, left uninitialised (an
+// aligned_vector would zero them), from aligned_vector's allocator
 struct AlignedFree {
-  void operator()(float* p) const { ::operator delete(p, kLineAlign); }
+  void operator()(float* p) const { LineAligned<float>().deallocate(p, 0); }
 };
 using AlignedFloats = std::unique_ptr<float[], AlignedFree>;
 inline AlignedFloats aligned_floats(size_t n) {
-  return AlignedFloats(
-      static_cast<float*>(::operator new(std::max<size_t>(n, 1) * sizeof(float), kLineAlign)));
+  return AlignedFloats(LineAligned<float>().allocate(std::max<size_t>(n, 1)));
 }
 
 // Scratch memory for one run (the loops' channels-last copies of the input), taken from and
