@@ -161,17 +161,49 @@ COST_MODELS["onnxruntime-epyc-avx2-2026-12-22-fused"] = {
                         "macs": 1.788e-08, "groups": 8.153e-07},
     "mix+RectSum": {"macs": 1.537e-08, "samples": 1.311e-06, "plan": 0.0,
                     "copied": 2.476e-06}}
+# OpenVINO refitted after the kernels' buffers were aligned, with RectConv's one-group
+# features (python -m tools.bench.kernels --fit --block 5 --runtime openvino, 24 layers,
+# 2026-12-22 17:20, lscpu AMD EPYC family 25, avx2, no avx512, nothing else running; the
+# fit's residuals 0.8-1.3x on most layers, RectConv's 64-channel stride-2 depthwise layer
+# 2.0x): it gives PP-OCRv4's stem and its 96 -> 24 neck RectConv, which the quiet table
+# could not (no dense_* coefficients)
+COST_MODELS["openvino-epyc-avx2-2026-12-22-dense"] = {
+    "DeformConv": {"samples": 3.739e-07, "macs": 1.8e-08, "groups": 2.551e-06,
+                   "plan": 2.602e-05, "grouped_macs": 1.892e-06},
+    "mix+sample": {"macs": 2.006e-08, "samples": 1.286e-06, "plan": 5.805e-05},
+    "RectConv": {"samples": 0.0, "macs": 4.772e-08, "plan": 3.83e-06, "copied": 4.751e-07,
+                 "dense_samples": 4.2e-07, "dense_macs": 9.118e-09, "dense_plan": 2.427e-06},
+    "RectSample+Conv": {"samples": 1.322e-06, "plan": 5.585e-07, "copied": 0.0,
+                        "macs": 1.413e-08, "groups": 1.607e-05},
+    "mix+RectSum": {"macs": 1.533e-08, "samples": 0.0, "plan": 4.797e-05,
+                    "copied": 8.944e-07}}
+# onnxruntime refitted the same way after the alignment (python -m tools.bench.kernels --fit
+# --block 5, 24 layers, 2026-12-22 17:26, the same VM, nothing else running; residuals
+# 0.8-1.3x on most layers, RectConv's wide 5x5 1.4x): PP-OCRv4's 96 -> 24 neck takes
+# RectConv (6.9 ms alone against mix+RectSum's 10.1)
+COST_MODELS["onnxruntime-epyc-avx2-2026-12-22-aligned"] = {
+    "DeformConv": {"samples": 9.318e-07, "macs": 1.211e-08, "groups": 5.824e-07,
+                   "plan": 1.552e-05, "grouped_macs": 3.635e-08},
+    "mix+sample": {"macs": 1.851e-08, "samples": 1.849e-06, "plan": 0.0},
+    "RectConv": {"samples": 0.0, "macs": 6.203e-08, "plan": 1.39e-06, "copied": 2.602e-07,
+                 "dense_samples": 6.77e-08, "dense_macs": 1.218e-08, "dense_plan": 2.373e-06},
+    "RectSample+Conv": {"samples": 6.985e-07, "plan": 3.347e-06, "copied": 1.055e-06,
+                        "macs": 1.347e-08, "groups": 7.371e-08},
+    "mix+RectSum": {"macs": 1.242e-08, "samples": 0.0, "plan": 5.369e-06,
+                    "copied": 1.077e-06}}
 DEFAULT_COST_MODEL = "epyc-avx2-2026-12-21"
 # the runtime each table was measured in (a --kernels rewrite takes its target's)
 COST_MODEL_RUNTIMES = {"epyc-avx2-2026-12-21": "onnxruntime",
                        "onnxruntime-epyc-avx2-2026-12-22": "onnxruntime",
                        "openvino-epyc-avx2-2026-12-22": "openvino",
                        "openvino-epyc-avx2-2026-12-22-quiet": "openvino",
-                       "onnxruntime-epyc-avx2-2026-12-22-fused": "onnxruntime"}
+                       "onnxruntime-epyc-avx2-2026-12-22-fused": "onnxruntime",
+                       "openvino-epyc-avx2-2026-12-22-dense": "openvino",
+                       "onnxruntime-epyc-avx2-2026-12-22-aligned": "onnxruntime"}
 # --kernels: the table of each runtime's exact forms, the kernels' included, where
 # `cost_model` is not given (settings.Settings.build)
-KERNEL_COST_MODELS: dict[str, str] = {"onnxruntime": "onnxruntime-epyc-avx2-2026-12-22-fused",
-                                      "openvino": "openvino-epyc-avx2-2026-12-22-quiet"}
+KERNEL_COST_MODELS: dict[str, str] = {"onnxruntime": "onnxruntime-epyc-avx2-2026-12-22-aligned",
+                                      "openvino": "openvino-epyc-avx2-2026-12-22-dense"}
 # auto takes the tiled form only where it is predicted faster by this factor (the
 # `tiled_margin` setting): the fit underpredicts tiled layers by up to 2.6x, and without the
 # margin auto at 0.5-1 px made LR-ASPP (483x640) 3.65-3.69x its original against 3.27x exact

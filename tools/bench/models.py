@@ -169,11 +169,18 @@ VARIANTS = {  # name: rewrite() settings
 
 def variant_settings(v: str) -> dict:
     """A variant's rewrite() settings: a name of VARIANTS, optionally with ',tol=PX' (the
-    --tile-tolerance of a tiled / auto variant), e.g. 'auto,tol=1'."""
-    base, _, tol = v.partition(",tol=")
+    --tile-tolerance of a tiled / auto variant), e.g. 'auto,tol=1', and ',cost=TABLE' (the
+    cost_model setting: a table of geometry.forms.COST_MODELS, to time one against
+    another), e.g. 'kernels,cost=onnxruntime-epyc-avx2-2026-12-22-fused'."""
+    rest, _, cost = v.partition(",cost=")
+    base, _, tol = rest.partition(",tol=")
+    if base not in VARIANTS:
+        raise SystemExit(f"unknown variant {base!r}: one of {'; '.join(VARIANTS)}")
     knobs = dict(VARIANTS[base])
     if tol:
         knobs["tile_tolerance"] = float(tol)
+    if cost:
+        knobs["cost_model"] = cost
     return knobs
 
 
@@ -256,7 +263,8 @@ def main() -> None:
                     help="where to time them (and the rewrites' --target)")
     ap.add_argument("--variants", default="default",
                     help="';'-separated rewrite settings to time: " + "; ".join(VARIANTS)
-                    + " (tiled / auto variants take ',tol=PX', the --tile-tolerance)")
+                    + " (tiled / auto variants take ',tol=PX', the --tile-tolerance; any"
+                    " variant ',cost=TABLE', the cost_model)")
     ap.add_argument("--static", action="store_true",
                     help="OpenVINO: reshape every model to its benchmarked input (1, 3, H, W) "
                          "before compiling, as OpenVINO advises for its CPU plugin")
