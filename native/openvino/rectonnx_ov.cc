@@ -109,11 +109,50 @@ ov::Dimension in_channels(const rectonnx::Window& w, const ov::PartialShape& x) 
   return x[size_t(w.channel_axis())];
 }
 
-class RectConv : public ov::op::Op {
+// What every rectonnx operation shares: a kernel cache its clones share (the kernel and its
+// plan built once), the constant_ flag (weights and offsets are the model's constants) and
+// evaluate's frame, which reports a kernel's error with the op and node named. Derived
+// supplies compute(outputs, inputs).
+template <class Derived, class Kernel>
+class KernelOp : public ov::op::Op {
+ public:
+  using ov::op::Op::Op;
+  bool has_evaluate() const override { return true; }
+  bool evaluate(ov::TensorVector& outputs, const ov::TensorVector& inputs) const override {
+    try {
+      static_cast<const Derived*>(this)->compute(outputs, inputs);
+    } catch (const rectonnx::KernelError& e) {
+      OPENVINO_THROW(std::string(kDomain) + " " + get_type_name() + " '" + get_friendly_name() +
+                     "': " + e.what());
+    }
+    return true;
+  }
+
+ protected:
+  // A copy of this node on new inputs that shares the built kernel
+  template <class... A>
+  std::shared_ptr<ov::Node> clone(A&&... args) const {
+    auto n = std::make_shared<Derived>(std::forward<A>(args)...);
+    n->cache_ = cache_;
+    return n;
+  }
+  // The output tensor shaped as the kernel says, for the kernel to write
+  static float* shaped(ov::Tensor& y, const std::vector<int64_t>& shape) {
+    y.set_shape(ov::Shape(shape.begin(), shape.end()));
+    return y.data<float>();
+  }
+
+  bool constant_ = false;
+  std::shared_ptr<rectonnx::KernelCache<Kernel>> cache_ =
+      std::make_shared<rectonnx::KernelCache<Kernel>>();
+};
+
+class RectConv : public KernelOp<RectConv, rectonnx::RectConv> {
  public:
   OPENVINO_OP("RectConv", "rectonnx");
   RectConv() = default;
-  RectConv(const ov::OutputVector& args, const Attributes& attrs) : Op(args), attrs_(attrs) {
+  RectConv(const ov::OutputVector& args, const Attributes& attrs)
+      : KernelOp(args), attrs_(attrs) {
     constructor_validate_and_infer_types();
   }
   void validate_and_infer_types() override {
@@ -139,50 +178,38 @@ class RectConv : public ov::op::Op {
     set_output_type(0, get_input_element_type(0), layout(win, b, o, h, w));
   }
   std::shared_ptr<ov::Node> clone_with_new_inputs(const ov::OutputVector& args) const override {
-    auto n = std::make_shared<RectConv>(args, attrs_);
-    n->cache_ = cache_;  // a clone shares the built kernel
-    return n;
+    return clone(args, attrs_);
   }
   bool visit_attributes(ov::AttributeVisitor& v) override {
     attrs_.visit(v);
     return true;
   }
-  bool has_evaluate() const override { return true; }
-  bool evaluate(ov::TensorVector& outputs, const ov::TensorVector& inputs) const override {
-    try {
-      rectonnx::TensorView x = view(inputs[0]), wt = view(inputs[1]), off = view(inputs[2]), b;
-      const bool has_b = inputs.size() > 3;
-      if (has_b) b = view(inputs[3]);
-      const rectonnx::Window win = attrs_.window(wt.shape);
-      int64_t c = 0, h = 0, w = 0;
-      win.input_dims(x.shape, &c, &h, &w);
-      if (has_b && (b.shape.size() != 1 || wt.shape.empty() || b.shape[0] != wt.shape[0]))
-        throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
-      auto k = cache_->get_or_make(
-          {c, h, w}, {&wt, has_b ? &b : nullptr, &off},
-          [&] { return rectonnx::RectConv(win, c, h, w, wt, has_b ? b.data : nullptr, off); },
-          constant_);
-      std::vector<int64_t> ys = k->output_shape(x.shape[0]);
-      outputs[0].set_shape(ov::Shape(ys.begin(), ys.end()));
-      k->run(x.data, x.shape[0], outputs[0].data<float>(), TbbParallel());
-    } catch (const rectonnx::KernelError& e) {
-      OPENVINO_THROW(std::string(kDomain) + " RectConv '" + get_friendly_name() + "': " + e.what());
-    }
-    return true;
+  void compute(ov::TensorVector& outputs, const ov::TensorVector& inputs) const {
+    rectonnx::TensorView x = view(inputs[0]), wt = view(inputs[1]), off = view(inputs[2]), b;
+    const bool has_b = inputs.size() > 3;
+    if (has_b) b = view(inputs[3]);
+    const rectonnx::Window win = attrs_.window(wt.shape);
+    int64_t c = 0, h = 0, w = 0;
+    win.input_dims(x.shape, &c, &h, &w);
+    if (has_b && (b.shape.size() != 1 || wt.shape.empty() || b.shape[0] != wt.shape[0]))
+      throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
+    auto k = cache_->get_or_make(
+        {c, h, w}, {&wt, has_b ? &b : nullptr, &off},
+        [&] { return rectonnx::RectConv(win, c, h, w, wt, has_b ? b.data : nullptr, off); },
+        constant_);
+    k->run(x.data, x.shape[0], shaped(outputs[0], k->output_shape(x.shape[0])), TbbParallel());
   }
 
  private:
   Attributes attrs_;
-  bool constant_ = false;
-  std::shared_ptr<rectonnx::KernelCache<rectonnx::RectConv>> cache_ =
-      std::make_shared<rectonnx::KernelCache<rectonnx::RectConv>>();
 };
 
-class RectSample : public ov::op::Op {
+class RectSample : public KernelOp<RectSample, rectonnx::RectSample> {
  public:
   OPENVINO_OP("RectSample", "rectonnx");
   RectSample() = default;
-  RectSample(const ov::OutputVector& args, const Attributes& attrs) : Op(args), attrs_(attrs) {
+  RectSample(const ov::OutputVector& args, const Attributes& attrs)
+      : KernelOp(args), attrs_(attrs) {
     constructor_validate_and_infer_types();
   }
   void validate_and_infer_types() override {
@@ -205,48 +232,35 @@ class RectSample : public ov::op::Op {
     set_output_type(0, get_input_element_type(0), ov::PartialShape{b, c, h, w});
   }
   std::shared_ptr<ov::Node> clone_with_new_inputs(const ov::OutputVector& args) const override {
-    auto n = std::make_shared<RectSample>(args, attrs_);
-    n->cache_ = cache_;
-    return n;
+    return clone(args, attrs_);
   }
   bool visit_attributes(ov::AttributeVisitor& v) override {
     attrs_.visit(v);
     return true;
   }
-  bool has_evaluate() const override { return true; }
-  bool evaluate(ov::TensorVector& outputs, const ov::TensorVector& inputs) const override {
-    try {
-      rectonnx::TensorView x = view(inputs[0]), off = view(inputs[1]);
-      rectonnx::check_input(x.shape, -1, "X");
-      auto k = cache_->get_or_make(
-          {x.shape[1], x.shape[2], x.shape[3]}, {&off},
-          [&] {
-            return rectonnx::RectSample(attrs_.window({}), x.shape[1], x.shape[2], x.shape[3],
-                                        off);
-          },
-          constant_);
-      std::vector<int64_t> ys = k->output_shape(x.shape[0]);
-      outputs[0].set_shape(ov::Shape(ys.begin(), ys.end()));
-      k->run(x.data, x.shape[0], outputs[0].data<float>(), TbbParallel());
-    } catch (const rectonnx::KernelError& e) {
-      OPENVINO_THROW(std::string(kDomain) + " RectSample '" + get_friendly_name() +
-                     "': " + e.what());
-    }
-    return true;
+  void compute(ov::TensorVector& outputs, const ov::TensorVector& inputs) const {
+    rectonnx::TensorView x = view(inputs[0]), off = view(inputs[1]);
+    rectonnx::check_input(x.shape, -1, "X");
+    auto k = cache_->get_or_make(
+        {x.shape[1], x.shape[2], x.shape[3]}, {&off},
+        [&] {
+          return rectonnx::RectSample(attrs_.window({}), x.shape[1], x.shape[2], x.shape[3],
+                                      off);
+        },
+        constant_);
+    k->run(x.data, x.shape[0], shaped(outputs[0], k->output_shape(x.shape[0])), TbbParallel());
   }
 
  private:
   Attributes attrs_;
-  bool constant_ = false;
-  std::shared_ptr<rectonnx::KernelCache<rectonnx::RectSample>> cache_ =
-      std::make_shared<rectonnx::KernelCache<rectonnx::RectSample>>();
 };
 
-class RectSum : public ov::op::Op {
+class RectSum : public KernelOp<RectSum, rectonnx::RectSum> {
  public:
   OPENVINO_OP("RectSum", "rectonnx");
   RectSum() = default;
-  RectSum(const ov::OutputVector& args, const Attributes& attrs) : Op(args), attrs_(attrs) {
+  RectSum(const ov::OutputVector& args, const Attributes& attrs)
+      : KernelOp(args), attrs_(attrs) {
     constructor_validate_and_infer_types();
   }
   void validate_and_infer_types() override {
@@ -274,44 +288,31 @@ class RectSum : public ov::op::Op {
     set_output_type(0, get_input_element_type(0), layout(win, b, c, h, w));
   }
   std::shared_ptr<ov::Node> clone_with_new_inputs(const ov::OutputVector& args) const override {
-    auto n = std::make_shared<RectSum>(args, attrs_);
-    n->cache_ = cache_;
-    return n;
+    return clone(args, attrs_);
   }
   bool visit_attributes(ov::AttributeVisitor& v) override {
     attrs_.visit(v);
     return true;
   }
-  bool has_evaluate() const override { return true; }
-  bool evaluate(ov::TensorVector& outputs, const ov::TensorVector& inputs) const override {
-    try {
-      rectonnx::TensorView x = view(inputs[0]), off = view(inputs[1]), bias;
-      const bool has_b = inputs.size() > 2;
-      if (has_b) bias = view(inputs[2]);
-      const rectonnx::Window win = attrs_.window({});
-      int64_t c = 0, h = 0, w = 0;
-      win.input_dims(x.shape, &c, &h, &w);
-      const int64_t K = win.taps();
-      if (has_b && (bias.shape.size() != 1 || K <= 0 || bias.shape[0] * K != c))
-        throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
-      auto k = cache_->get_or_make(
-          {c, h, w}, {&off, has_b ? &bias : nullptr},
-          [&] { return rectonnx::RectSum(win, c, h, w, has_b ? bias.data : nullptr, off); },
-          constant_);
-      std::vector<int64_t> ys = k->output_shape(x.shape[0]);
-      outputs[0].set_shape(ov::Shape(ys.begin(), ys.end()));
-      k->run(x.data, x.shape[0], outputs[0].data<float>(), TbbParallel());
-    } catch (const rectonnx::KernelError& e) {
-      OPENVINO_THROW(std::string(kDomain) + " RectSum '" + get_friendly_name() + "': " + e.what());
-    }
-    return true;
+  void compute(ov::TensorVector& outputs, const ov::TensorVector& inputs) const {
+    rectonnx::TensorView x = view(inputs[0]), off = view(inputs[1]), bias;
+    const bool has_b = inputs.size() > 2;
+    if (has_b) bias = view(inputs[2]);
+    const rectonnx::Window win = attrs_.window({});
+    int64_t c = 0, h = 0, w = 0;
+    win.input_dims(x.shape, &c, &h, &w);
+    const int64_t K = win.taps();
+    if (has_b && (bias.shape.size() != 1 || K <= 0 || bias.shape[0] * K != c))
+      throw rectonnx::KernelError("the bias must be 1D with one value per output channel");
+    auto k = cache_->get_or_make(
+        {c, h, w}, {&off, has_b ? &bias : nullptr},
+        [&] { return rectonnx::RectSum(win, c, h, w, has_b ? bias.data : nullptr, off); },
+        constant_);
+    k->run(x.data, x.shape[0], shaped(outputs[0], k->output_shape(x.shape[0])), TbbParallel());
   }
 
  private:
   Attributes attrs_;
-  bool constant_ = false;
-  std::shared_ptr<rectonnx::KernelCache<rectonnx::RectSum>> cache_ =
-      std::make_shared<rectonnx::KernelCache<rectonnx::RectSum>>();
 };
 
 // An int32 tensor's view: its bytes held as the TensorView's data (RectGather reads int32).
@@ -324,11 +325,11 @@ rectonnx::TensorView view_int32(const ov::Tensor& t) {
   return v;
 }
 
-class RectGather : public ov::op::Op {
+class RectGather : public KernelOp<RectGather, rectonnx::RectGather> {
  public:
   OPENVINO_OP("RectGather", "rectonnx");
   RectGather() = default;
-  explicit RectGather(const ov::OutputVector& args) : Op(args) {
+  explicit RectGather(const ov::OutputVector& args) : KernelOp(args) {
     constructor_validate_and_infer_types();
   }
   void validate_and_infer_types() override {
@@ -349,36 +350,22 @@ class RectGather : public ov::op::Op {
     set_output_type(0, get_input_element_type(0), ov::PartialShape{b, c, m});
   }
   std::shared_ptr<ov::Node> clone_with_new_inputs(const ov::OutputVector& args) const override {
-    auto n = std::make_shared<RectGather>(args);
-    n->cache_ = cache_;
-    return n;
+    return clone(args);
   }
   bool visit_attributes(ov::AttributeVisitor&) override { return true; }
-  bool has_evaluate() const override { return true; }
-  bool evaluate(ov::TensorVector& outputs, const ov::TensorVector& inputs) const override {
-    try {
-      rectonnx::TensorView x = view(inputs[0]), index = view_int32(inputs[1]),
-                           weight = view(inputs[2]);
-      if (x.shape.size() < 3) throw rectonnx::KernelError("X must be (N, C, ...)");
-      int64_t length = 1;
-      for (size_t i = 2; i < x.shape.size(); ++i) length *= x.shape[i];
-      auto k = cache_->get_or_make(
-          {length}, {&index, &weight},
-          [&] { return rectonnx::RectGather(length, index, weight); }, constant_);
-      std::vector<int64_t> ys = k->output_shape(x.shape[0], x.shape[1]);
-      outputs[0].set_shape(ov::Shape(ys.begin(), ys.end()));
-      k->run(x.data, x.shape[0], x.shape[1], outputs[0].data<float>(), TbbParallel());
-    } catch (const rectonnx::KernelError& e) {
-      OPENVINO_THROW(std::string(kDomain) + " RectGather '" + get_friendly_name() +
-                     "': " + e.what());
-    }
-    return true;
+  void compute(ov::TensorVector& outputs, const ov::TensorVector& inputs) const {
+    rectonnx::TensorView x = view(inputs[0]), index = view_int32(inputs[1]),
+                         weight = view(inputs[2]);
+    if (x.shape.size() < 3) throw rectonnx::KernelError("X must be (N, C, ...)");
+    int64_t length = 1;
+    for (size_t i = 2; i < x.shape.size(); ++i) length *= x.shape[i];
+    auto k = cache_->get_or_make(
+        {length}, {&index, &weight},
+        [&] { return rectonnx::RectGather(length, index, weight); }, constant_);
+    k->run(x.data, x.shape[0], x.shape[1],
+           shaped(outputs[0], k->output_shape(x.shape[0], x.shape[1])), TbbParallel());
   }
 
- private:
-  bool constant_ = false;
-  std::shared_ptr<rectonnx::KernelCache<rectonnx::RectGather>> cache_ =
-      std::make_shared<rectonnx::KernelCache<rectonnx::RectGather>>();
 };
 
 ov::OutputVector convert_gather(const ov::frontend::NodeContext& ctx);

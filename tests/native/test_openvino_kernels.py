@@ -65,5 +65,7 @@ def test_openvino_refuses_malformed_attributes(ov_kernels):
         compiled(rect_conv(layer, strides=[0, 1]))(layer.input(1))
     bad = Layer(8, 8, 9, 9, (3, 3), group=8)
     bad.field[0, 1, 1, 1] = np.inf
-    with pytest.raises(Exception, match="non-finite"):
+    # refused when the kernel is built, at the first inference, the op and the node named
+    # (OpenVINO's name for it: its output's)
+    with pytest.raises(Exception, match="ai.rectonnx RectConv 'y': .*non-finite"):
         compiled(rect_conv(bad))(bad.input(1))
