@@ -124,7 +124,7 @@ def test_the_fused_bounds_are_the_settings():
 def test_a_table_without_one_group_coefficients_never_fuses_those_layers():
     """A table fitted before RectConv took one-group layers (no dense_macs) would price
     their product at nothing: it leaves them to the other forms, and still prices its
-    depthwise layers; the onnxruntime default prices both."""
+    depthwise layers; each runtime's default prices both."""
     old = next(n for n, t in forms.COST_MODELS.items()
                if "RectConv" in t and "dense_macs" not in t["RectConv"])
     stem, dw = _shape(3, 64, 7), _shape(96, 96, 5, group=96)
@@ -132,7 +132,7 @@ def test_a_table_without_one_group_coefficients_never_fuses_those_layers():
     assert choice.formulation != "RectConv" and "RectConv" not in choice.costs
     assert "RectConv" in forms.choose_form(_rule("exact", kernels=True, cost_model=old), dw,
                                            _never).costs
-    new = forms.KERNEL_COST_MODELS["onnxruntime"]
-    choice = forms.choose_form(_rule("exact", kernels=True, cost_model=new), stem, _never)
-    assert "RectConv" in choice.costs
+    for runtime, new in forms.KERNEL_COST_MODELS.items():
+        choice = forms.choose_form(_rule("exact", kernels=True, cost_model=new), stem, _never)
+        assert "RectConv" in choice.costs, runtime
     assert forms.features("RectConv", stem)["dense_macs"] == 64 * 3 * 49 * 120 * 160
