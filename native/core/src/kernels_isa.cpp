@@ -367,11 +367,13 @@ inline void gather_vectors(const float* xn, int64_t C, const int32_t* ix, const 
 }  // namespace
 
 // The depthwise layers' loop (one input channel a group): tasks over (image, band of
-// channels, block of pixels), a band's chunks of 32 channels outside and the block's pixels
-// inside, so that the input a chunk reads (its channels over the rows the block's taps
-// reach) stays in a core's cache while the pixels walk over it, however wide the layer
-// (with every channel a task, a 960-channel layer's tasks held 16 pixels each and re-read
-// their rows from L3: 27.5 cycles a tap and chunk against 20-23 for 96 channels)
+// channels, block of pixels), so that the input a band reads (its channels over the rows
+// the block's taps reach) stays in a core's cache while the pixels walk over it, however
+// wide the layer (with every channel a task, a 960-channel layer's tasks held 16 pixels
+// each and re-read their rows from L3: 27.5 cycles a tap and chunk against 20-23 for 96
+// channels). Within a block each pixel's chunks of 32 channels in turn: its plan entries
+// and the input around its taps come into L1 once for all of them (the chunks outside,
+// each walking the block, took 1.04-1.09x the time: docs/kernels.md, "Loop order")
 void depthwise_conv(const ConvArgs& a, const float* xs) {
   const Geometry& g = *a.geo;
   const Plan& plan = *a.plan;
@@ -395,12 +397,12 @@ void depthwise_conv(const ConvArgs& a, const float* xs) {
     const float* xn = xs + b * H * W * C;
     AlignedFloats tile = aligned_floats(size_t(pn * cw));  // [p][c - c0]
     const size_t e0 = plan.entry(cam, gi) + size_t(p0 * K);
-    for (int64_t c = c0; c < c1;) {
-      const int64_t r = std::min<int64_t>(4, (c1 - c) / VL);
-      for (int64_t p = 0; p < pn; ++p) {
-        const size_t e = e0 + size_t(p * K);
-        const int32_t* base = plan.base.data() + e;
-        const float* w4 = plan.weight.data() + 4 * e;
+    for (int64_t p = 0; p < pn; ++p) {
+      const size_t e = e0 + size_t(p * K);
+      const int32_t* base = plan.base.data() + e;
+      const float* w4 = plan.weight.data() + 4 * e;
+      for (int64_t c = c0; c < c1;) {
+        const int64_t r = std::min<int64_t>(4, (c1 - c) / VL);
         float* out = tile.get() + p * cw + (c - c0);
         switch (r) {
           case 4: dw_vectors<4>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
@@ -409,8 +411,8 @@ void depthwise_conv(const ConvArgs& a, const float* xs) {
           case 1: dw_vectors<1>(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, out); break;
           default: dw_scalar(xn, C, base, w4, K, sx, sy, a.wt, O, a.bias, c, c1, out);
         }
+        c = r ? c + r * VL : c1;
       }
-      c = r ? c + r * VL : c1;
     }
     activate(tile.get(), pn * cw, g.win);
     if (g.win.channels_last) {
