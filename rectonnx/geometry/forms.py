@@ -146,11 +146,12 @@ COST_MODELS["openvino-epyc-avx2-2026-12-22-quiet"] = {
 # dense_* features; python -m tools.bench.kernels --fit --runs 7, 24 layers, 2026-12-22
 # 07:55, another VM of the kind: lscpu AMD EPYC family 25, avx2, no avx512, nothing else
 # running). The fit's residuals 0.6-2.9x on RectConv's small depthwise layers (a per-call
-# cost the features lack), 0.9-1.7x on its one-group layers. OpenVINO keeps its quiet table
-# (no dense_* coefficients, so no one-group RectConv): a refit the same way gave PP-OCRv4's
-# stem and neck RectConv, which made the model 2-4 % slower in OpenVINO with static shapes
-# (python -m tools.bench.models --models ppocr --runtime openvino --static, 4 runs
-# alternated: 1.96-2.03x against 1.89-1.95x), though each layer alone was faster
+# cost the features lack), 0.9-1.7x on its one-group layers. OpenVINO kept its quiet table
+# then (no dense_* coefficients, so no one-group RectConv): a refit the same way gave
+# PP-OCRv4's stem and neck RectConv, which made the model 2-4 % slower in OpenVINO with
+# static shapes (python -m tools.bench.models --models ppocr --runtime openvino --static, 4
+# runs alternated: 1.96-2.03x against 1.89-1.95x), though each layer alone was faster; after
+# the alignment it was a tie there and faster as exported (the -dense table below)
 COST_MODELS["onnxruntime-epyc-avx2-2026-12-22-fused"] = {
     "DeformConv": {"samples": 2.592e-06, "macs": 1.49e-08, "groups": 4.288e-06,
                    "plan": 2.823e-05, "grouped_macs": 1.792e-07},
