@@ -172,15 +172,22 @@ def variant_settings(v: str) -> dict:
     --tile-tolerance of a tiled / auto variant), e.g. 'auto,tol=1', and ',cost=TABLE' (the
     cost_model setting: a table of geometry.forms.COST_MODELS, to time one against
     another), e.g. 'kernels,cost=onnxruntime-epyc-avx2-2026-12-22-fused'."""
-    rest, _, cost = v.partition(",cost=")
-    base, _, tol = rest.partition(",tol=")
+    parts = v.split(",")
+    options = {}
+    while parts and "=" in parts[-1]:  # the trailing KEY=VALUE options, in any order
+        key, _, value = parts.pop().partition("=")
+        if key not in ("tol", "cost") or not value or key in options:
+            raise SystemExit(f"variant {v!r}: {key}={value!r} is not an option "
+                             "(',tol=PX' and ',cost=TABLE', each once, with a value)")
+        options[key] = value
+    base = ",".join(parts)
     if base not in VARIANTS:
         raise SystemExit(f"unknown variant {base!r}: one of {'; '.join(VARIANTS)}")
     knobs = dict(VARIANTS[base])
-    if tol:
-        knobs["tile_tolerance"] = float(tol)
-    if cost:
-        knobs["cost_model"] = cost
+    if "tol" in options:
+        knobs["tile_tolerance"] = float(options["tol"])
+    if "cost" in options:
+        knobs["cost_model"] = options["cost"]
     return knobs
 
 
