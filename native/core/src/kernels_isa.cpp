@@ -373,7 +373,8 @@ inline void gather_vectors(const float* xn, int64_t C, const int32_t* ix, const 
 // each and re-read their rows from L3: 27.5 cycles a tap and chunk against 20-23 for 96
 // channels). Within a block each pixel's chunks of 32 channels in turn: its plan entries
 // and the input around its taps come into L1 once for all of them (the chunks outside,
-// each walking the block, took 1.04-1.09x the time: docs/kernels.md, "Loop order")
+// each walking the block, took 1.04-1.27x the time on 96 channels: docs/kernels.md,
+// "Loop order")
 void depthwise_conv(const ConvArgs& a, const float* xs) {
   const Geometry& g = *a.geo;
   const Plan& plan = *a.plan;
